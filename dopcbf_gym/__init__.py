@@ -1,0 +1,58 @@
+"""dopcbf-gym: the Disturbance-Observer-parameterised CBF safety filter as Gymnasium software.
+
+``import dopcbf_gym`` registers the environments:
+
+- ``dopcbf_gym/GradedACC-v0``: adaptive cruise control on a graded road (no filter);
+- ``dopcbf_gym/GradedACCShielded-v0``: the same, wrapped in the safety filter
+  (``gym.make(..., layer="dopcbf")``; other keyword arguments go to the env).
+"""
+
+from __future__ import annotations
+
+from gymnasium.envs.registration import register, registry
+
+from dopcbf_gym.barriers import BARRIER_KINDS, ACCBarrier, CBFGains, true_barrier
+from dopcbf_gym.model import ACCModel, VehicleParams
+from dopcbf_gym.observer import DisturbanceObserver, RoadGradeObserver
+from dopcbf_gym.roads import ConstantGrade, FlatRoad, KnotRoad, RoadProfile, TableRoad, random_road, three_section_road
+
+__version__ = "0.1.0"
+
+MAX_EPISODE_STEPS = 1000  # 100 s at the default control period of 0.1 s
+
+
+def _register() -> None:
+    if "dopcbf_gym/GradedACC-v0" not in registry:
+        register(
+            id="dopcbf_gym/GradedACC-v0",
+            entry_point="dopcbf_gym.envs.graded_acc:GradedACCEnv",
+            max_episode_steps=MAX_EPISODE_STEPS,
+        )
+    if "dopcbf_gym/GradedACCShielded-v0" not in registry:
+        register(
+            id="dopcbf_gym/GradedACCShielded-v0",
+            entry_point="dopcbf_gym.wrappers.safety_filter:make_shielded_env",
+            max_episode_steps=MAX_EPISODE_STEPS,
+        )
+
+
+_register()
+
+__all__ = [
+    "ACCBarrier",
+    "ACCModel",
+    "BARRIER_KINDS",
+    "CBFGains",
+    "ConstantGrade",
+    "DisturbanceObserver",
+    "FlatRoad",
+    "KnotRoad",
+    "MAX_EPISODE_STEPS",
+    "RoadGradeObserver",
+    "RoadProfile",
+    "TableRoad",
+    "VehicleParams",
+    "random_road",
+    "three_section_road",
+    "true_barrier",
+]

@@ -1,0 +1,1 @@
+"""Agents: the nominal CLF-CBF-QP cruise controller and PPO helpers."""

@@ -1,0 +1,183 @@
+"""Barrier functions of the ACC problem and the DOp-CBF safety condition.
+
+General form (the paper's ``eq:dop-cbf-condition``): a DO-parameterised barrier
+``h_dhat(x, d_hat) = h(x) + delta(x, d_hat)`` is kept forward invariant by inputs with::
+
+    Lf h + Lg1 h u + Lg2 h d_hat >= -alpha h + iota
+    iota = |Lg2 h + (d delta / d d_hat) l g2|^2 / (4 sigma (alpha_d - alpha/2)) + sigma omega^2 / (2 nu)
+
+with ``2 alpha_d > alpha > 0``, ``sigma > 0``, ``|d_dot| <= omega``.
+
+**Where this differs from the paper.** The paper's Young step in
+``eq:observer_error_convergence`` writes ``|e| omega <= (nu/2) e^2 + omega^2/(2 nu)`` and then
+``(nu/2) e^T e = (nu/4) 2 V_e``; but ``(nu/2) e^T e = nu V_e``, so the provable rate is
+``alpha_d = l - nu/2`` (not ``l - nu/4``), valid for ``0 < nu < 2 l``. The constant in
+``iota`` (``4 sigma (alpha_d - alpha/2)``) is right once ``alpha_d`` is; this module uses the
+corrected ``alpha_d`` and the tests check ``V_e`` against its comparison solution.
+
+ACC barriers (``x = [D, v]``; all share ``h = D - T v - v^2 / (2 (mu g - d_par))``):
+
+| kind | `d_par` (in the safe distance) | disturbance in the constraint | `iota` |
+| --- | --- | --- | --- |
+| `cbf` (regular) | 0 | 0 | 0 |
+| `docbf` | `g sin(theta_max)` (worst decline) | `d_hat` | with `d delta/d d_hat = 0` |
+| `dopcbf` | `clip(d_hat, +-g sin theta_max)` | `d_hat` | full |
+| `robust` | `g sin(theta_max)` | worst case `+-g sin(theta_max)` | 0 (no observer) |
+
+Every function works on floats or on numpy arrays with a leading batch axis.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from dopcbf_gym import _validate as V
+from dopcbf_gym.model import ACCModel, ArrayLike
+
+BARRIER_KINDS = ("cbf", "docbf", "dopcbf", "robust")
+
+
+@dataclass(frozen=True)
+class CBFGains:
+    """Design parameters of the (DO/DOp-)CBF condition.
+
+    | field | unit | meaning |
+    | --- | --- | --- |
+    | `alpha` | 1/s | class-K gain: `h_dot >= -alpha h + iota` |
+    | `sigma` | m s^4/m^2 | weight of the observer-error term `sigma V_e` in `h - sigma V_e` |
+    | `nu` | 1/s | Young's-inequality weight, `0 < nu < 2 l` |
+    | `omega` | m/s^3 | assumed bound on `abs(d_dot)` (the paper: 0) |
+    | `observer_gain` | 1/s | observer gain `l` (the paper's `L = [3, 3]`) |
+
+    Derived: `alpha_d = l - nu/2` [1/s]; needs `2 alpha_d > alpha`.
+    """
+
+    alpha: float = 1.0
+    sigma: float = 5.0
+    nu: float = 1.0
+    omega: float = 0.0
+    observer_gain: float = 3.0
+
+    def __post_init__(self) -> None:
+        for name in ("alpha", "sigma", "nu", "observer_gain"):
+            object.__setattr__(self, name, V.positive(name, getattr(self, name)))
+        object.__setattr__(self, "omega", V.nonnegative("omega", self.omega))
+        if self.nu >= 2.0 * self.observer_gain:
+            raise ValueError(
+                f"nu={self.nu!r} must be < 2 * observer_gain = {2 * self.observer_gain!r} (so that alpha_d > 0)"
+            )
+        if not 2.0 * self.alpha_d > self.alpha:
+            raise ValueError(
+                f"need 2 alpha_d > alpha > 0 with alpha_d = l - nu/2 = {self.alpha_d!r}; got alpha={self.alpha!r}"
+            )
+
+    @property
+    def alpha_d(self) -> float:
+        """Provable observer-error decay rate ``l - nu/2`` [1/s] of ``V_e``'s comparison equation."""
+        return self.observer_gain - 0.5 * self.nu
+
+    def replace(self, **changes) -> CBFGains:
+        from dataclasses import replace
+
+        return replace(self, **changes)
+
+
+def iota_term(b_err: ArrayLike, gains: CBFGains) -> ArrayLike:
+    """Observer-error mitigation ``b^2 / (4 sigma (alpha_d - alpha/2)) + sigma omega^2/(2 nu)``.
+
+    ``b_err = Lg2 h + (d delta / d d_hat) l g2`` (scalar disturbance; square-sum it first for
+    a vector one).
+    """
+    g = gains
+    return b_err * b_err / (4.0 * g.sigma * (g.alpha_d - 0.5 * g.alpha)) + g.sigma * g.omega**2 / (2.0 * g.nu)
+
+
+def dop_cbf_constraint(h, lf_h, lg1_h, lg2_h, d_hat, iota, alpha):
+    """The condition as ``A u >= b``: returns ``(A, b)`` with ``A = Lg1 h``.
+
+    ``b = -alpha h + iota - Lf h - Lg2 h d_hat``. General: any relative-degree-1 barrier.
+    """
+    return lg1_h, -alpha * h + iota - lf_h - lg2_h * d_hat
+
+
+class BarrierTerms(NamedTuple):
+    """Everything one evaluation of an ACC barrier gives (floats or arrays)."""
+
+    h: ArrayLike  # barrier value [m]
+    dh_dD: ArrayLike  # [-]
+    dh_dv: ArrayLike  # [s]
+    delta: ArrayLike  # disturbance-dependent term -v^2/(2(mu g - d_par)) [m]
+    ddelta_dd: ArrayLike  # d delta / d d_hat [s^2]
+    iota: ArrayLike  # observer-error mitigation [m/s]
+    d_used: ArrayLike  # disturbance assumed in the constraint [m/s^2]
+    a: ArrayLike  # constraint  a u >= b : a = Lg1 h [s]
+    b: ArrayLike  # [m/s]
+
+
+def _clip(x: ArrayLike, lo: float, hi: float) -> ArrayLike:
+    if isinstance(x, np.ndarray):
+        return np.clip(x, lo, hi)
+    return min(max(x, lo), hi)
+
+
+def true_barrier(D: ArrayLike, v: ArrayLike, theta: ArrayLike, model: ACCModel) -> ArrayLike:
+    """Ground truth ``h = D - T v - v^2 / (2 g (mu + sin theta))`` [m] with the true grade."""
+    p = model.params
+    return D - p.reaction_time * v - v * v / (2.0 * (p.mu * p.g + p.g * _sin(theta)))
+
+
+def _sin(x):
+    return np.sin(x) if isinstance(x, np.ndarray) else math.sin(x)
+
+
+class ACCBarrier:
+    """One of the ACC safety layers (``kind`` in :data:`BARRIER_KINDS`) over a model.
+
+    :meth:`terms` gives ``h``, its gradient, ``delta``, ``d delta/d d_hat``, ``iota`` and the
+    linear constraint ``a u >= b`` on the commanded acceleration ``u`` [m/s^2].
+    """
+
+    def __init__(self, kind: str, model: ACCModel, gains: CBFGains | None = None) -> None:
+        self.kind = V.choice("safety layer", kind, BARRIER_KINDS)
+        if not isinstance(model, ACCModel):
+            raise TypeError(f"model must be an ACCModel, got {type(model).__name__}")
+        self.model = model
+        self.gains = CBFGains() if gains is None else gains
+        if not isinstance(self.gains, CBFGains):
+            raise TypeError(f"gains must be CBFGains, got {type(self.gains).__name__}")
+        p = model.params
+        self._d_max = p.d_max
+        self.uses_observer = self.kind in ("docbf", "dopcbf")
+
+    def terms(self, D: ArrayLike, v: ArrayLike, v_lead: ArrayLike, d_hat: ArrayLike) -> BarrierTerms:
+        p, g = self.model.params, self.gains
+        kind = self.kind
+        if kind == "dopcbf":
+            d_par = _clip(d_hat, -self._d_max, self._d_max)
+        elif kind == "cbf":
+            d_par = 0.0
+        else:
+            d_par = self._d_max
+        denom = p.mu * p.g - d_par
+        delta = -v * v / (2.0 * denom)
+        h = D - p.reaction_time * v + delta
+        dh_dv = -p.reaction_time - v / denom
+        dh_dD = 1.0
+        ddelta_dd = -v * v / (2.0 * denom * denom) if kind == "dopcbf" else 0.0 * v
+        if kind == "cbf":
+            d_used, iota = 0.0 * v, 0.0 * v
+        elif kind == "robust":
+            d_used, iota = self._d_max + 0.0 * v, 0.0 * v  # dh/dv < 0: the worst d is +d_max
+        else:
+            d_used = d_hat
+            iota = iota_term(dh_dv + ddelta_dd * g.observer_gain, g)
+        lf_h = dh_dD * (v_lead - v) + dh_dv * self.model.f_v(v)
+        a, b = dop_cbf_constraint(h, lf_h, dh_dv, dh_dv, d_used, iota, g.alpha)
+        return BarrierTerms(h, dh_dD, dh_dv, delta, ddelta_dd, iota, d_used, a, b)
+
+    def __repr__(self) -> str:
+        return f"ACCBarrier(kind={self.kind!r}, gains={self.gains})"

@@ -1,0 +1,1 @@
+"""Subcommands of the ``dopcbf`` CLI (see :mod:`dopcbf_gym.cli`)."""

@@ -1,0 +1,50 @@
+"""``rgb_array`` rendering of the graded-road ACC env (matplotlib, imported lazily)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def render_frame(env, width_px: int = 600, height_px: int = 300) -> np.ndarray:
+    """Draw the ego (blue) and the leader (red) on the elevation profile around the ego."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width_px / 100, height_px / 100), dpi=100)
+    canvas = FigureCanvasAgg(fig)
+    ax = fig.add_axes((0.08, 0.15, 0.9, 0.75))
+    s_ego, s_lead = env.s, env.s + env.D
+    lo, hi = s_ego - 40.0, max(s_lead, s_ego) + 40.0
+    grid = np.linspace(lo, hi, 200)
+    z = env.road.elevation(grid, s0=s_ego)
+    ax.fill_between(grid, z - 5.0, z, color="0.75")
+    ax.plot(grid, z, color="0.3", lw=1.5)
+    z_ego = float(np.interp(s_ego, grid, z))
+    z_lead = float(np.interp(s_lead, grid, z))
+    car = 4.5
+    ax.add_patch(_car(s_ego, z_ego, car, "tab:blue"))
+    ax.add_patch(_car(s_lead, z_lead, car, "tab:red"))
+    ax.set_xlim(lo, hi)
+    zr = max(5.0, float(z.max() - z.min()))
+    ax.set_ylim(float(z.min()) - 0.3 * zr, float(z.max()) + 0.5 * zr)
+    theta = env.road.grade(env.s)
+    ax.set_title(
+        f"t={env.t:5.1f} s  gap={env.D:6.1f} m  v={env.v:5.2f} m/s  v_lead={env.v_lead:5.2f} m/s  "
+        f"grade={np.degrees(theta):+5.1f} deg",
+        fontsize=8,
+    )
+    ax.set_xlabel("position along the road s [m]", fontsize=8)
+    ax.set_ylabel("elevation [m]", fontsize=8)
+    ax.tick_params(labelsize=7)
+    canvas.draw()
+    frame = np.asarray(canvas.buffer_rgba())[..., :3].copy()
+    return frame
+
+
+def _car(s: float, z: float, length: float, color: str):
+    from matplotlib.patches import Rectangle
+
+    return Rectangle((s - length / 2, z), length, 1.6, color=color)

@@ -1,0 +1,195 @@
+"""Vehicle model of adaptive cruise control on a graded road: the one source of truth.
+
+The env integrates the true plant with :meth:`ACCModel.step`; the disturbance observer and
+the safety filter read ``f``, ``g1``, ``g2`` and the parameters from the same object (a
+filter may be handed a deliberately mismatched :class:`ACCModel` for robustness studies).
+
+Units are SI throughout (see ``shared/spec/MODEL.md``)::
+
+    x = [D, v]                      gap to the leader [m], ego speed [m/s]
+    D_dot = v_l - v
+    v_dot = -c v^2 / M + u + d      u: commanded acceleration [m/s^2]
+    s_dot = v                       ego position along the road [m]
+    d = -g sin(theta(s))            along-road gravity [m/s^2] (unknown to the controller)
+
+The paper writes ``g1 = g2 = [0, 1/M]`` with ``d = g sin(theta)``; with ``u`` an acceleration
+that makes gravity ``M`` times too weak. Here ``u`` and ``d`` are accelerations and
+``g1 = g2 = [0, 1]``.
+
+Every formula is written with arithmetic that works on Python floats (the fast scalar path)
+and on numpy arrays with a leading batch axis (the batched engine) alike.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dopcbf_gym import _validate as V
+
+ArrayLike = float | np.ndarray
+
+
+def sin(x: ArrayLike) -> ArrayLike:
+    """``sin`` for a float (math, fast) or an array (numpy)."""
+    return np.sin(x) if isinstance(x, np.ndarray) else math.sin(x)
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """Physical parameters of the ego vehicle and its road contact (defaults: the paper).
+
+    | field | unit | meaning |
+    | --- | --- | --- |
+    | `mass` | kg | vehicle mass `M` |
+    | `g` | m/s^2 | gravitational acceleration |
+    | `drag` | N s^2/m^2 | aerodynamic drag coefficient `c` (drag force `c v^2`) |
+    | `mu` | - | tyre-road adhesion coefficient |
+    | `reaction_time` | s | reaction time `T` of the safe distance `T v` |
+    | `u_min` | m/s^2 | maximal braking (default `-mu g`) |
+    | `u_max` | m/s^2 | maximal traction (default `0.3 g`) |
+    | `theta_max` | rad | largest grade magnitude the designer plans for (worst decline `-theta_max`) |
+    """
+
+    mass: float = 1650.0
+    g: float = 9.81
+    drag: float = 0.99428
+    mu: float = 0.8
+    reaction_time: float = 2.0
+    u_min: float | None = None
+    u_max: float | None = None
+    theta_max: float = 0.2
+
+    def __post_init__(self) -> None:
+        for name in ("mass", "g", "mu", "reaction_time", "theta_max"):
+            object.__setattr__(self, name, V.positive(name, getattr(self, name)))
+        object.__setattr__(self, "drag", V.nonnegative("drag", self.drag))
+        if self.theta_max >= math.pi / 2:
+            raise ValueError(f"theta_max must be < pi/2 rad, got {self.theta_max!r}")
+        if self.mu + math.sin(-self.theta_max) <= 0.0:
+            raise ValueError(
+                f"theta_max={self.theta_max!r} rad is a decline the tyres cannot hold with "
+                f"mu={self.mu!r} (mu + sin(-theta_max) <= 0)"
+            )
+        u_min = -self.mu * self.g if self.u_min is None else V.finite("u_min", self.u_min)
+        u_max = 0.3 * self.g if self.u_max is None else V.finite("u_max", self.u_max)
+        if not u_min < 0.0 < u_max:
+            raise ValueError(f"need u_min < 0 < u_max, got u_min={u_min!r}, u_max={u_max!r}")
+        object.__setattr__(self, "u_min", u_min)
+        object.__setattr__(self, "u_max", u_max)
+
+    @property
+    def d_max(self) -> float:
+        """Largest disturbance the designer plans for, ``g sin(theta_max)`` [m/s^2] (worst decline)."""
+        return self.g * math.sin(self.theta_max)
+
+
+@dataclass(frozen=True)
+class ACCModel:
+    """Control-affine ACC model ``x_dot = f(x) + g1(x) u + g2(x) d`` with ``x = [D, v]``.
+
+    Pure: holds only its parameters. ``v_lead`` [m/s] is the leader's speed, measured each
+    step (the paper's constant `v_l` is the default of the env, not of the model).
+    """
+
+    params: VehicleParams = field(default_factory=VehicleParams)
+
+    # --- the control-affine pieces -------------------------------------------------------
+    def f_v(self, v: ArrayLike) -> ArrayLike:
+        """Drag deceleration ``-c v^2 / M`` [m/s^2]."""
+        p = self.params
+        return -p.drag * v * v / p.mass
+
+    def f(self, x: np.ndarray, v_lead: ArrayLike) -> np.ndarray:
+        """Drift ``[v_l - v, -c v^2/M]``; ``x`` has shape ``(..., 2)``."""
+        x = np.asarray(x, dtype=float)
+        return np.stack([v_lead - x[..., 1], self.f_v(x[..., 1])], axis=-1)
+
+    def g1(self, x: np.ndarray) -> np.ndarray:
+        """Input direction ``[0, 1]`` (``u`` is an acceleration)."""
+        x = np.asarray(x, dtype=float)
+        return np.broadcast_to(np.array([0.0, 1.0]), x.shape).copy()
+
+    def g2(self, x: np.ndarray) -> np.ndarray:
+        """Disturbance direction ``[0, 1]`` (``d`` is an acceleration)."""
+        return self.g1(x)
+
+    def disturbance(self, theta: ArrayLike) -> ArrayLike:
+        """Along-road gravity ``d = -g sin(theta)`` [m/s^2] (theta > 0 uphill)."""
+        return -self.params.g * sin(theta)
+
+    def check_grade_range(self, theta_lo: float, theta_hi: float, what: str = "road") -> None:
+        """Reject grades the tyres cannot hold (``mu + sin(theta) <= 0``) or that are vertical."""
+        p = self.params
+        for th in (theta_lo, theta_hi):
+            if not math.isfinite(th) or abs(th) >= math.pi / 2:
+                raise ValueError(f"{what} has grade {th!r} rad; grades must be finite and in (-pi/2, pi/2)")
+        if p.mu + math.sin(theta_lo) <= 0.0:
+            raise ValueError(
+                f"{what} has a decline of {theta_lo!r} rad that the tyres cannot hold: "
+                f"mu + sin(theta) = {p.mu + math.sin(theta_lo):.4f} <= 0 (mu={p.mu})"
+            )
+
+    # --- the true plant ------------------------------------------------------------------
+    def derivatives(self, D, v, s, v_lead, u, a_lead, grade: Callable[[ArrayLike], ArrayLike]):
+        """Time derivatives of ``(D, v, s, v_lead)`` (scalar or batch)."""
+        del D  # the gap does not enter its own dynamics
+        dv = self.f_v(v) + u - self.params.g * sin(grade(s))
+        return v_lead - v, dv, v, a_lead
+
+    def step(
+        self,
+        D: ArrayLike,
+        v: ArrayLike,
+        s: ArrayLike,
+        v_lead: ArrayLike,
+        u: ArrayLike,
+        dt: float,
+        grade: Callable[[ArrayLike], ArrayLike],
+        substeps: int = 1,
+        a_lead: ArrayLike = 0.0,
+    ):
+        """Integrate the true plant over ``dt`` [s] with RK4, ``u`` and ``a_lead`` held.
+
+        ``grade(s)`` [rad] is evaluated at each RK stage's position. Vehicles do not reverse:
+        a speed that would go below zero is held at zero (the brakes hold the car).
+        Returns ``(D, v, s, v_lead)``.
+        """
+        h = dt / substeps
+        deriv = self.derivatives
+        for _ in range(substeps):
+            k1 = deriv(D, v, s, v_lead, u, a_lead, grade)
+            k2 = deriv(
+                D + 0.5 * h * k1[0],
+                v + 0.5 * h * k1[1],
+                s + 0.5 * h * k1[2],
+                v_lead + 0.5 * h * k1[3],
+                u,
+                a_lead,
+                grade,
+            )
+            k3 = deriv(
+                D + 0.5 * h * k2[0],
+                v + 0.5 * h * k2[1],
+                s + 0.5 * h * k2[2],
+                v_lead + 0.5 * h * k2[3],
+                u,
+                a_lead,
+                grade,
+            )
+            k4 = deriv(D + h * k3[0], v + h * k3[1], s + h * k3[2], v_lead + h * k3[3], u, a_lead, grade)
+            c = h / 6.0
+            D = D + c * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
+            v = v + c * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
+            s = s + c * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+            v_lead = v_lead + c * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
+            if isinstance(v, np.ndarray):
+                v = np.maximum(v, 0.0)
+                v_lead = np.maximum(v_lead, 0.0)
+            else:
+                v = max(v, 0.0)
+                v_lead = max(v_lead, 0.0)
+        return D, v, s, v_lead

@@ -1,0 +1,174 @@
+"""The safety filter's quadratic program::
+
+    minimise (u - u_ref)^T (u - u_ref)   s.t.   A u >= b,   u_min <= u <= u_max
+
+:class:`OSQPProjector` builds it once with OSQP (any input dimension ``m``, any number of
+barrier rows) and updates and warm-starts it each step; :func:`project_1d` is the closed
+form for one input and one barrier row (works on floats and on batches). When the barrier
+constraints cannot be met within the input bounds the filter applies the fallback input
+(maximal braking: ``u_min``) and reports ``feasible=False``.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import NamedTuple
+
+import numpy as np
+import scipy.sparse as sp
+
+from dopcbf_gym import _validate as V
+
+SOLVERS = ("osqp", "closed_form")
+
+
+class QPResult(NamedTuple):
+    u: float | np.ndarray  # applied input
+    feasible: bool | np.ndarray  # barrier constraint satisfiable within the bounds
+    status: str  # solver status
+    solve_time: float  # [s] wall time of update + solve
+    iterations: int
+
+
+def project_1d(u_ref, a, b, u_min: float, u_max: float):
+    """Closed-form solution of the one-input QP with one row ``a u >= b``.
+
+    Returns ``(u, feasible)``; for infeasible rows ``u = u_min``. Floats or arrays.
+    """
+    if isinstance(u_ref, np.ndarray) or isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        a = np.asarray(a, dtype=float)
+        b = np.asarray(b, dtype=float)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = b / a
+        lo = np.where(a > 0.0, np.maximum(ratio, u_min), u_min)
+        hi = np.where(a < 0.0, np.minimum(ratio, u_max), u_max)
+        feasible = (lo <= hi) & ((a != 0.0) | (b <= 0.0))
+        u = np.where(feasible, np.minimum(np.maximum(u_ref, lo), hi), u_min)
+        return u, feasible
+    lo, hi = u_min, u_max
+    if a > 0.0:
+        lo = max(lo, b / a)
+    elif a < 0.0:
+        hi = min(hi, b / a)
+    elif b > 0.0:
+        return u_min, False
+    if lo > hi:
+        return u_min, False
+    return min(max(u_ref, lo), hi), True
+
+
+class OSQPProjector:
+    """OSQP realisation of the filter QP, set up once and updated/warm-started per call.
+
+    ``m`` inputs, ``k`` barrier rows. Tolerances default to 1e-10 (measured: barrier rows hold
+    to about 3e-9, the solution matches the closed form to 1e-9; OSQP's defaults leave errors
+    near 1e-3). Polishing is off: it gains nothing here and OSQP prints when it is skipped.
+    Rows are normalised to unit norm before they are handed to OSQP.
+    """
+
+    def __init__(
+        self,
+        u_min: np.ndarray | float,
+        u_max: np.ndarray | float,
+        n_rows: int = 1,
+        eps: float = 1e-10,
+        max_iter: int = 4000,
+        fallback: np.ndarray | float | None = None,
+    ) -> None:
+        import osqp
+
+        self.u_min = np.atleast_1d(np.asarray(u_min, dtype=float))
+        self.u_max = np.atleast_1d(np.asarray(u_max, dtype=float))
+        if self.u_min.shape != self.u_max.shape or np.any(self.u_min >= self.u_max):
+            raise ValueError(f"need u_min < u_max elementwise, got {u_min!r} and {u_max!r}")
+        self.m = len(self.u_min)
+        self.k = V.positive_int("n_rows", n_rows)
+        self.fallback = self.u_min.copy() if fallback is None else np.atleast_1d(np.asarray(fallback, float))
+        m, k = self.m, self.k
+        P = sp.identity(m, format="csc")
+        A = sp.vstack([sp.csc_matrix(np.ones((k, m))), sp.identity(m)], format="csc")
+        self._l = np.concatenate([np.zeros(k), self.u_min])
+        self._u = np.concatenate([np.full(k, np.inf), self.u_max])
+        self._rho0 = 0.1
+        self._solver = osqp.OSQP()
+        self._solver.setup(
+            P,
+            np.zeros(m),
+            A,
+            self._l.copy(),
+            self._u.copy(),
+            verbose=False,
+            eps_abs=eps,
+            eps_rel=eps,
+            eps_prim_inf=1e-9,
+            eps_dual_inf=1e-9,
+            polishing=False,
+            warm_starting=True,
+            max_iter=max_iter,
+            rho=self._rho0,
+        )
+
+    def reset(self) -> None:
+        """Forget the warm start and the adapted step size, so an episode is reproducible."""
+        self._solver.update_settings(rho=self._rho0)
+        self._solver.warm_start(x=np.zeros(self.m), y=np.zeros(self.k + self.m))
+
+    def solve(self, u_ref, A, b) -> QPResult:
+        """Project ``u_ref`` (m,) onto ``{A u >= b} ∩ box``; ``A`` is (k, m) or (m,) for k=1."""
+        t0 = time.perf_counter()
+        A = np.asarray(A, dtype=float).reshape(self.k, self.m)
+        b = np.asarray(b, dtype=float).reshape(self.k)
+        norms = np.sqrt((A * A).sum(axis=1))
+        scale = np.where(norms > 0.0, norms, 1.0)
+        A_n, b_n = A / scale[:, None], b / scale
+        # CSC values of [A; I]: per column j, the k barrier entries A[:, j], then the 1
+        Ax = np.empty((self.m, self.k + 1))
+        Ax[:, : self.k] = A_n.T
+        Ax[:, self.k] = 1.0
+        Ax = Ax.reshape(-1)
+        l = self._l
+        l[: self.k] = b_n
+        q = -np.atleast_1d(np.asarray(u_ref, dtype=float))
+        s = self._solver
+        s.update(q=q, l=l, Ax=Ax)
+        res = s.solve(raise_error=False)
+        status = res.info.status
+        zero_rows = norms == 0.0
+        if np.any(zero_rows & (b > 0.0)) or status in ("primal infeasible", "primal infeasible inaccurate"):
+            return QPResult(self.fallback.copy(), False, "infeasible", time.perf_counter() - t0, res.info.iter)
+        if status not in ("solved", "solved inaccurate"):
+            raise RuntimeError(f"OSQP failed to solve the safety QP: status {status!r}")
+        u = np.clip(res.x, self.u_min, self.u_max)
+        return QPResult(u, True, status, time.perf_counter() - t0, res.info.iter)
+
+
+class ScalarFilterQP:
+    """The one-input filter with a choice of solver (``"osqp"`` or ``"closed_form"``)."""
+
+    def __init__(self, u_min: float, u_max: float, solver: str = "osqp", eps: float = 1e-10) -> None:
+        self.solver = V.choice("solver", solver, SOLVERS)
+        self.u_min = V.finite("u_min", u_min)
+        self.u_max = V.finite("u_max", u_max)
+        if not self.u_min < self.u_max:
+            raise ValueError(f"need u_min < u_max, got {u_min!r}, {u_max!r}")
+        self._osqp = OSQPProjector(self.u_min, self.u_max, eps=eps) if self.solver == "osqp" else None
+
+    def reset(self) -> None:
+        if self._osqp is not None:
+            self._osqp.reset()
+
+    def solve(self, u_ref: float, a: float, b: float) -> QPResult:
+        if self._osqp is None:
+            t0 = time.perf_counter()
+            u, feasible = project_1d(u_ref, a, b, self.u_min, self.u_max)
+            return QPResult(u, feasible, "solved" if feasible else "infeasible", time.perf_counter() - t0, 0)
+        res = self._osqp.solve(u_ref, a, b)
+        return res._replace(u=float(res.u[0]))
+
+
+def constraint_residual(u, a, b) -> float:
+    """``a u - b`` (>= 0 when the barrier row holds)."""
+    return float(a * u - b) if not isinstance(u, np.ndarray) else a * u - b
+
+
+__all__ = ["OSQPProjector", "QPResult", "ScalarFilterQP", "project_1d", "constraint_residual", "SOLVERS"]

@@ -1,0 +1,295 @@
+"""Road-grade profiles ``theta(s)`` [rad] as functions of the position ``s`` [m] along the road.
+
+Positive grades are uphill. Every profile reports its grade range and a bound on
+``|dtheta/ds|`` [rad/m], from which :meth:`RoadProfile.disturbance_rate_bound` gives the bound
+``omega`` on ``|d_dot|`` [m/s^3] that the DOp-CBF's ``iota`` needs (``d = -g sin theta``, so
+``|d_dot| = g |cos theta| |dtheta/ds| v <= g max|dtheta/ds| v_max``).
+
+``grade(s)`` accepts a float (fast scalar path) or a numpy array of positions.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from abc import ABC, abstractmethod
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from dopcbf_gym import _validate as V
+
+_SMOOTHSTEP_MAX_SLOPE = 1.5  # max of d/dtau (3 tau^2 - 2 tau^3) on [0, 1]
+
+
+class RoadProfile(ABC):
+    """A grade profile ``theta(s)``; subclasses implement :meth:`grade`."""
+
+    @abstractmethod
+    def grade(self, s: float | np.ndarray) -> float | np.ndarray:
+        """Road grade [rad] at position ``s`` [m]."""
+
+    @property
+    @abstractmethod
+    def theta_range(self) -> tuple[float, float]:
+        """Smallest and largest grade [rad] anywhere on the road."""
+
+    @property
+    @abstractmethod
+    def max_grade_rate(self) -> float:
+        """Bound on ``|dtheta/ds|`` [rad/m]."""
+
+    @abstractmethod
+    def describe(self) -> dict[str, Any]:
+        """JSON-serialisable description (kind and parameters)."""
+
+    def disturbance_rate_bound(self, v_max: float, g: float = 9.81) -> float:
+        """Bound ``omega`` [m/s^3] on ``|d_dot|`` for speeds up to ``v_max`` [m/s]."""
+        return g * self.max_grade_rate * V.nonnegative("v_max", v_max)
+
+    def elevation(self, s: np.ndarray, s0: float = 0.0) -> np.ndarray:
+        """Elevation [m] relative to ``s0`` at the sorted positions ``s`` (for plots)."""
+        s = np.asarray(s, dtype=float)
+        grid = np.linspace(min(s0, float(s.min())), float(s.max()), 4 * len(s) + 2)
+        dz = np.sin(self.grade(grid))
+        z = np.concatenate([[0.0], np.cumsum(0.5 * (dz[1:] + dz[:-1]) * np.diff(grid))])
+        return np.interp(s, grid, z) - np.interp(s0, grid, z)
+
+    def __call__(self, s: float | np.ndarray) -> float | np.ndarray:
+        return self.grade(s)
+
+
+class ConstantGrade(RoadProfile):
+    """A road of constant grade ``theta`` [rad] (``ConstantGrade(0.0)`` is flat)."""
+
+    def __init__(self, theta: float = 0.0) -> None:
+        self.theta = V.finite("theta", theta)
+        if abs(self.theta) >= math.pi / 2:
+            raise ValueError(f"theta must be in (-pi/2, pi/2) rad, got {theta!r}")
+
+    def grade(self, s):
+        if isinstance(s, np.ndarray):
+            return np.full(s.shape, self.theta)
+        return self.theta
+
+    @property
+    def theta_range(self):
+        return (self.theta, self.theta)
+
+    @property
+    def max_grade_rate(self):
+        return 0.0
+
+    def describe(self):
+        return {"kind": "constant", "theta": self.theta}
+
+    def __repr__(self) -> str:
+        return f"ConstantGrade(theta={self.theta!r})"
+
+
+def FlatRoad() -> ConstantGrade:  # noqa: N802 (reads as a class)
+    """A flat road (grade 0)."""
+    return ConstantGrade(0.0)
+
+
+class KnotRoad(RoadProfile):
+    """Grade interpolated between knots ``(s_i, theta_i)``, held constant outside them.
+
+    ``interpolation="smooth"`` blends consecutive knots with the C1 smoothstep
+    ``3 tau^2 - 2 tau^3`` (so ``dtheta/ds`` is continuous and bounded by
+    ``1.5 |dtheta_i| / ds_i``); ``"linear"`` interpolates linearly (``|dtheta_i| / ds_i``).
+    """
+
+    def __init__(
+        self, s: Sequence[float], theta: Sequence[float], interpolation: str = "smooth", name: str = "table"
+    ) -> None:
+        s_arr = np.asarray(s, dtype=float)
+        th_arr = np.asarray(theta, dtype=float)
+        if s_arr.ndim != 1 or th_arr.shape != s_arr.shape or len(s_arr) < 1:
+            raise ValueError(
+                f"road table needs two 1-D sequences of equal length >= 1, got shapes {s_arr.shape} and {th_arr.shape}"
+            )
+        if not (np.all(np.isfinite(s_arr)) and np.all(np.isfinite(th_arr))):
+            raise ValueError("road table contains NaN or inf")
+        if len(s_arr) > 1 and np.any(np.diff(s_arr) <= 0):
+            i = int(np.argmax(np.diff(s_arr) <= 0))
+            raise ValueError(
+                f"road positions must increase strictly; s[{i}]={s_arr[i]!r} >= s[{i + 1}]={s_arr[i + 1]!r}"
+            )
+        if np.any(np.abs(th_arr) >= math.pi / 2):
+            raise ValueError(
+                f"road grades must be in (-pi/2, pi/2) rad, got {th_arr[np.abs(th_arr) >= math.pi / 2][0]!r}"
+            )
+        self.interpolation = V.choice("interpolation", interpolation, ("smooth", "linear"))
+        self.name = name
+        self.s_knots = s_arr
+        self.theta_knots = th_arr
+        self._s = s_arr.tolist()
+        self._th = th_arr.tolist()
+        self._smooth = self.interpolation == "smooth"
+        if len(s_arr) > 1:
+            slopes = np.abs(np.diff(th_arr)) / np.diff(s_arr)
+            self._rate = float(slopes.max()) * (_SMOOTHSTEP_MAX_SLOPE if self._smooth else 1.0)
+        else:
+            self._rate = 0.0
+
+    @classmethod
+    def from_elevation(cls, s: Sequence[float], elevation: Sequence[float], interpolation: str = "smooth") -> KnotRoad:
+        """Road from ``(s, elevation)`` points [m, m]: grade ``arctan(dz/ds)`` at the knots."""
+        s_arr = np.asarray(s, dtype=float)
+        z = np.asarray(elevation, dtype=float)
+        if s_arr.ndim != 1 or z.shape != s_arr.shape or len(s_arr) < 2:
+            raise ValueError("elevation table needs two 1-D sequences of equal length >= 2")
+        if np.any(np.diff(s_arr) <= 0):
+            raise ValueError("road positions must increase strictly")
+        theta = np.arctan(np.gradient(z, s_arr))
+        return cls(s_arr, theta, interpolation=interpolation, name="elevation-table")
+
+    def grade(self, s):
+        if isinstance(s, np.ndarray):
+            return self._grade_array(s)
+        knots = self._s
+        i = bisect.bisect_right(knots, s)
+        if i == 0:
+            return self._th[0]
+        if i == len(knots):
+            return self._th[-1]
+        s0 = knots[i - 1]
+        tau = (s - s0) / (knots[i] - s0)
+        if self._smooth:
+            tau = tau * tau * (3.0 - 2.0 * tau)
+        th0 = self._th[i - 1]
+        return th0 + (self._th[i] - th0) * tau
+
+    def _grade_array(self, s: np.ndarray) -> np.ndarray:
+        sk, tk = self.s_knots, self.theta_knots
+        if len(sk) == 1:
+            return np.full(s.shape, tk[0])
+        i = np.clip(np.searchsorted(sk, s, side="right"), 1, len(sk) - 1)
+        s0 = sk[i - 1]
+        tau = np.clip((s - s0) / (sk[i] - s0), 0.0, 1.0)
+        if self._smooth:
+            tau = tau * tau * (3.0 - 2.0 * tau)
+        return tk[i - 1] + (tk[i] - tk[i - 1]) * tau
+
+    @property
+    def theta_range(self):
+        return (float(self.theta_knots.min()), float(self.theta_knots.max()))
+
+    @property
+    def max_grade_rate(self):
+        return self._rate
+
+    def describe(self):
+        return {
+            "kind": self.name,
+            "interpolation": self.interpolation,
+            "s": self.s_knots.tolist(),
+            "theta": self.theta_knots.tolist(),
+        }
+
+    def __repr__(self) -> str:
+        return f"KnotRoad(name={self.name!r}, knots={len(self._s)}, theta_range={self.theta_range})"
+
+
+TableRoad = KnotRoad  # a user's table of (s, theta) points
+
+
+def three_section_road(
+    flat_length: float = 400.0,
+    decline: float = -0.15,
+    decline_length: float = 600.0,
+    incline: float = 0.15,
+    ramp_length: float = 100.0,
+) -> KnotRoad:
+    """The paper's three-section road: flat, then a decline, then an incline [m, rad].
+
+    Sections are joined by smooth ramps of ``ramp_length`` [m], so ``|dtheta/ds|`` is bounded
+    by ``1.5 |delta theta| / ramp_length``. The incline lasts to the end of the road.
+    """
+    for name, val in (("flat_length", flat_length), ("decline_length", decline_length), ("ramp_length", ramp_length)):
+        V.positive(name, val)
+    s1 = float(flat_length)
+    s2 = s1 + ramp_length
+    s3 = s2 + float(decline_length)
+    s4 = s3 + ramp_length
+    road = KnotRoad([0.0, s1, s2, s3, s4], [0.0, 0.0, decline, decline, incline], name="three-section")
+    road.sections = {"flat": (0.0, s1), "decline": (s2, s3), "incline": (s4, math.inf)}  # type: ignore[attr-defined]
+    return road
+
+
+def random_road(
+    rng: np.random.Generator,
+    length: float = 4000.0,
+    segment_length: float = 100.0,
+    theta_max: float = 0.2,
+    max_grade_rate: float = 0.004,
+    start_grade: float | None = 0.0,
+) -> KnotRoad:
+    """A seeded random smooth road.
+
+    Knots every ``segment_length`` [m] up to ``length`` [m]; each knot's grade is drawn
+    uniformly within ``[-theta_max, theta_max]`` and within reach of the previous one, so that
+    the smoothstep blend keeps ``|dtheta/ds| <= max_grade_rate`` [rad/m]. The first knot is
+    ``start_grade`` [rad] (flat by default, so a run starts with a known grade), or random if
+    ``None``. Draws only from ``rng`` (pass ``env.np_random`` for Gymnasium seeding).
+    """
+    if not isinstance(rng, np.random.Generator):
+        raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+    length = V.positive("length", length)
+    seg = V.positive("segment_length", segment_length)
+    theta_max = V.positive("theta_max", theta_max)
+    rate = V.positive("max_grade_rate", max_grade_rate)
+    if theta_max >= math.pi / 2:
+        raise ValueError(f"theta_max must be < pi/2 rad, got {theta_max!r}")
+    n = int(math.ceil(length / seg)) + 1
+    jump = rate * seg / _SMOOTHSTEP_MAX_SLOPE
+    theta = np.empty(n)
+    theta[0] = rng.uniform(-theta_max, theta_max) if start_grade is None else V.finite("start_grade", start_grade)
+    if abs(theta[0]) > theta_max:
+        raise ValueError(f"start_grade={start_grade!r} exceeds theta_max={theta_max!r}")
+    u = rng.uniform(0.0, 1.0, size=n - 1)
+    for i in range(1, n):
+        lo = max(-theta_max, theta[i - 1] - jump)
+        hi = min(theta_max, theta[i - 1] + jump)
+        theta[i] = lo + (hi - lo) * u[i - 1]
+    road = KnotRoad(np.arange(n) * seg, theta, name="random")
+    road._rate = min(road._rate, rate)  # exact by construction; avoid float round-up
+    return road
+
+
+ROAD_KINDS = ("flat", "constant", "three_section", "random", "table")
+
+
+def make_road(spec: RoadProfile | str | dict[str, Any], rng: np.random.Generator | None = None) -> RoadProfile:
+    """Build a road from a profile, a kind name or ``{"kind": ..., **kwargs}``.
+
+    ``"random"`` needs ``rng``; ``"table"`` takes ``s`` and ``theta`` (or ``elevation``).
+    """
+    if isinstance(spec, RoadProfile):
+        return spec
+    if isinstance(spec, str):
+        spec = {"kind": spec}
+    if not isinstance(spec, dict) or "kind" not in spec:
+        raise TypeError(f"road must be a RoadProfile, a kind name {ROAD_KINDS} or a dict with 'kind', got {spec!r}")
+    kwargs = dict(spec)
+    kind = V.choice("road kind", kwargs.pop("kind"), ROAD_KINDS)
+    try:
+        if kind == "flat":
+            if kwargs:
+                raise TypeError(f"unexpected keys {sorted(kwargs)}")
+            return FlatRoad()
+        if kind == "constant":
+            return ConstantGrade(**kwargs)
+        if kind == "three_section":
+            return three_section_road(**kwargs)
+        if kind == "table":
+            if "elevation" in kwargs:
+                return KnotRoad.from_elevation(**kwargs)
+            return KnotRoad(**kwargs)
+        if rng is None:
+            raise ValueError("a random road needs a numpy Generator (rng)")
+        return random_road(rng, **kwargs)
+    except TypeError as exc:  # misspelt keyword
+        raise ValueError(f"bad parameters for road kind {kind!r}: {exc}") from None

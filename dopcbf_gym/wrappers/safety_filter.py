@@ -1,0 +1,201 @@
+"""The safety-filter wrapper: a disturbance observer plus a CBF-QP projection of any agent's action."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from dopcbf_gym import _validate as V
+from dopcbf_gym.barriers import ACCBarrier, CBFGains
+from dopcbf_gym.interface import SafetyInterface
+from dopcbf_gym.model import ACCModel
+from dopcbf_gym.observer import RoadGradeObserver
+from dopcbf_gym.qp import SOLVERS, ScalarFilterQP
+
+LAYERS = ("dopcbf", "docbf", "cbf", "robust", "none")
+
+
+class SafetyFilter(gym.Wrapper):
+    """Project any agent's acceleration through a CBF quadratic program.
+
+    Each step the wrapper reads the env's measurements (gap, speed, leader speed) through
+    :class:`~dopcbf_gym.interface.SafetyInterface`, evaluates the chosen barrier with the
+    disturbance observer's current estimate ``d_hat``, solves
+    ``min (u - u_ref)^2  s.t.  a u >= b,  u_min <= u <= u_max`` and steps the env with the
+    action that commands the solution. After the step the observer is advanced with the
+    applied acceleration and the newly measured speed.
+
+    ## Layers (``layer=``)
+    `"dopcbf"` (default): DOp-CBF, the safe distance follows the estimated grade.
+    `"docbf"`: DO-CBF, worst-case decline in the safe distance, observer in the constraint.
+    `"cbf"`: regular CBF, ignores the grade. `"robust"`: worst-case disturbance, no observer.
+    `"none"`: the observer runs and everything is reported, but the action passes unchanged.
+
+    ## Parameters
+    `gains` (:class:`CBFGains` or dict: `alpha` [1/s], `sigma`, `nu` [1/s], `omega` [m/s^3],
+    `observer_gain` [1/s]); `model`: the :class:`ACCModel` the filter and observer believe
+    (default: the env's own; pass a different one for robustness studies); `solver`:
+    `"osqp"` (reference) or `"closed_form"` (fast path, same solution);
+    `intervention_penalty`: optional reward penalty per unit of `|a_applied - a_agent|` in
+    normalised action units (default 0, off); `intervention_tol` [m/s^2]: changes smaller than
+    this do not count as interventions; `timing`: report the solver's wall time in `info`
+    (off by default, so that `info` is deterministic under a seed, as Gymnasium's checker wants).
+
+    The agent's action space is kept; the caller's action array is never modified.
+
+    ## Info
+    `info["safety_filter"]`: `action_agent`, `action_applied`, `u_agent`, `u_applied` [m/s^2],
+    `intervened`, `feasible`, `h` [m] (the layer's barrier at the decision), `d_hat` [m/s^2],
+    `theta_hat` [rad], `iota`, `error_bound` [m/s^2], `solve_time` [s] (None unless `timing=True`), `layer`.
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        layer: str = "dopcbf",
+        gains: CBFGains | dict[str, Any] | None = None,
+        model: ACCModel | None = None,
+        solver: str = "osqp",
+        intervention_penalty: float = 0.0,
+        intervention_tol: float = 1e-6,
+        observer_discretization: str = "exact",
+        timing: bool = False,
+    ) -> None:
+        super().__init__(env)
+        iface = env.unwrapped
+        if not isinstance(iface, SafetyInterface):
+            raise TypeError(
+                f"{type(iface).__name__} does not implement dopcbf_gym.interface.SafetyInterface "
+                "(acc_model, control_period, safety_measurement, action_to_accel, accel_to_action)"
+            )
+        self.iface = iface
+        self.layer = V.choice("layer", layer, LAYERS)
+        self.gains = V.from_mapping(CBFGains, gains, "gains")
+        self.filter_model = iface.acc_model if model is None else model
+        if not isinstance(self.filter_model, ACCModel):
+            raise TypeError(f"model must be an ACCModel, got {type(self.filter_model).__name__}")
+        self.solver = V.choice("solver", solver, SOLVERS)
+        self.intervention_penalty = V.nonnegative("intervention_penalty", intervention_penalty)
+        self.intervention_tol = V.nonnegative("intervention_tol", intervention_tol)
+        self.timing = bool(timing)
+        p = self.filter_model.params
+        self.barrier = ACCBarrier("dopcbf" if self.layer == "none" else self.layer, self.filter_model, self.gains)
+        self.observer = RoadGradeObserver(
+            self.filter_model,
+            self.gains.observer_gain,
+            iface.control_period,
+            omega=self.gains.omega,
+            discretization=observer_discretization,
+        )
+        # the plant's true input bounds (the agent's action space maps onto them)
+        pm = iface.acc_model.params
+        self.qp = ScalarFilterQP(float(pm.u_min), float(pm.u_max), solver=self.solver)
+        self._u_min = float(p.u_min)
+        self._needs_reset = True
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        _, v, _ = self.iface.safety_measurement()
+        self.observer.reset(v)
+        self.qp.reset()
+        self._needs_reset = False
+        info["safety_filter"] = self._filter_info(None, None, 0.0, 0.0, False, True, None, 0.0)
+        return obs, info
+
+    def step(self, action):
+        if self._needs_reset:
+            raise RuntimeError("SafetyFilter.step() called before reset()")
+        iface = self.iface
+        action_agent = np.array(action, dtype=np.float64, copy=True)  # never touch the caller's array
+        u_ref = float(iface.action_to_accel(action_agent))  # validates shape and finiteness
+        D, v, v_lead = iface.safety_measurement()
+        terms = self.barrier.terms(D, v, v_lead, self.observer.d_hat)
+        if self.layer == "none":
+            u, feasible, solve_time = u_ref, bool(terms.a * u_ref >= terms.b), 0.0
+        else:
+            res = self.qp.solve(u_ref, terms.a, terms.b)
+            u, feasible, solve_time = float(res.u), bool(res.feasible), res.solve_time
+        intervened = abs(u - u_ref) > self.intervention_tol
+        action_applied = iface.accel_to_action(u) if intervened else action_agent
+        obs, reward, terminated, truncated, info = self.env.step(action_applied)
+        _, v_new, _ = iface.safety_measurement()
+        self.observer.update(u, v_new)
+        if self.intervention_penalty > 0.0 and intervened:
+            reward = float(reward) - self.intervention_penalty * float(
+                np.abs(np.asarray(action_applied) - np.clip(action_agent, -1.0, 1.0)).sum()
+            )
+        info["safety_filter"] = self._filter_info(
+            action_agent, action_applied, u_ref, u, intervened, feasible, terms, solve_time
+        )
+        if terminated or truncated:
+            self._needs_reset = True
+        return obs, reward, terminated, truncated, info
+
+    def _filter_info(self, action_agent, action_applied, u_ref, u, intervened, feasible, terms, solve_time):
+        obs_ = self.observer
+        return {
+            "layer": self.layer,
+            "action_agent": action_agent,
+            "action_applied": action_applied,
+            "u_agent": u_ref,
+            "u_applied": u,
+            "intervened": intervened,
+            "feasible": feasible,
+            "h": math.nan if terms is None else float(terms.h),
+            "iota": math.nan if terms is None else float(terms.iota),
+            "d_hat": obs_.d_hat,
+            "theta_hat": obs_.theta_hat,
+            "error_bound": obs_.error_bound,
+            "solve_time": solve_time if self.timing else None,
+        }
+
+
+class ShieldedEnv(gym.Env):
+    """A filtered env as an ``Env`` of its own (what ``GradedACCShielded-v0`` makes).
+
+    Delegates to a :class:`SafetyFilter` around the inner env, so that it is its own
+    ``unwrapped`` (Gymnasium's checker then sees no wrapper). ``self.filter`` is the wrapper.
+    """
+
+    def __init__(self, filter_wrapper: SafetyFilter) -> None:
+        self.filter = filter_wrapper
+        self.action_space = filter_wrapper.action_space
+        self.observation_space = filter_wrapper.observation_space
+        self.metadata = filter_wrapper.env.unwrapped.metadata
+        self.render_mode = filter_wrapper.render_mode
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        return self.filter.reset(seed=seed, options=options)
+
+    def step(self, action):
+        return self.filter.step(action)
+
+    def render(self):
+        return self.filter.render()
+
+    def close(self):
+        self.filter.close()
+
+
+def make_shielded_env(
+    layer: str = "dopcbf",
+    gains: CBFGains | dict[str, Any] | None = None,
+    solver: str = "osqp",
+    intervention_penalty: float = 0.0,
+    timing: bool = False,
+    render_mode: str | None = None,
+    **env_kwargs: Any,
+) -> ShieldedEnv:
+    """Entry point of ``dopcbf_gym/GradedACCShielded-v0``: the env behind a :class:`SafetyFilter`."""
+    from dopcbf_gym.envs.graded_acc import GradedACCEnv
+
+    env = GradedACCEnv(render_mode=render_mode, **env_kwargs)
+    return ShieldedEnv(
+        SafetyFilter(
+            env, layer=layer, gains=gains, solver=solver, intervention_penalty=intervention_penalty, timing=timing
+        )
+    )
