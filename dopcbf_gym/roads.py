@@ -197,7 +197,7 @@ TableRoad = KnotRoad  # a user's table of (s, theta) points
 
 
 def three_section_road(
-    flat_length: float = 400.0,
+    flat_length: float = 500.0,
     decline: float = -0.15,
     decline_length: float = 600.0,
     incline: float = 0.15,
