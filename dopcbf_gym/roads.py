@@ -293,3 +293,70 @@ def make_road(spec: RoadProfile | str | dict[str, Any], rng: np.random.Generator
         return random_road(rng, **kwargs)
     except TypeError as exc:  # misspelt keyword
         raise ValueError(f"bad parameters for road kind {kind!r}: {exc}") from None
+
+
+class RoadBatch:
+    """``N`` roads evaluated together: ``grade(s)`` takes positions of shape ``(N,)``.
+
+    Row ``i`` of the result is road ``i`` at ``s[i]``. Knot roads that share their knot
+    positions (e.g. :func:`random_road` with equal ``length`` and ``segment_length``) and
+    constant roads are evaluated in one vectorised lookup; anything else falls back to a loop
+    over the roads (correct, slower). The formula is the same as :meth:`KnotRoad.grade`.
+    """
+
+    def __init__(self, roads: Sequence[RoadProfile]) -> None:
+        roads = list(roads)
+        if not roads:
+            raise ValueError("RoadBatch needs at least one road")
+        for i, r in enumerate(roads):
+            if not isinstance(r, RoadProfile):
+                raise TypeError(f"roads[{i}] is a {type(r).__name__}, not a RoadProfile")
+        self.roads = roads
+        self.n = len(roads)
+        self._mode = "loop"
+        if all(isinstance(r, ConstantGrade) for r in roads):
+            self._mode = "constant"
+            self._theta = np.array([r.theta for r in roads])
+        elif all(isinstance(r, KnotRoad) for r in roads):
+            s0 = roads[0].s_knots
+            same = all(len(r.s_knots) == len(s0) and np.array_equal(r.s_knots, s0) for r in roads)
+            smooth = {r.interpolation for r in roads}
+            if same and len(s0) > 1 and len(smooth) == 1:
+                self._mode = "shared_knots"
+                self._s = s0
+                self._th = np.stack([r.theta_knots for r in roads])
+                self._smooth = smooth == {"smooth"}
+                self._rows = np.arange(self.n)
+
+    def grade(self, s: np.ndarray) -> np.ndarray:
+        s = np.asarray(s, dtype=float)
+        if s.shape != (self.n,):
+            raise ValueError(f"positions must have shape ({self.n},), got {s.shape}")
+        if self._mode == "constant":
+            return self._theta.copy()
+        if self._mode == "shared_knots":
+            sk, th, rows = self._s, self._th, self._rows
+            i = np.clip(np.searchsorted(sk, s, side="right"), 1, len(sk) - 1)
+            s0 = sk[i - 1]
+            tau = np.clip((s - s0) / (sk[i] - s0), 0.0, 1.0)
+            if self._smooth:
+                tau = tau * tau * (3.0 - 2.0 * tau)
+            t0 = th[rows, i - 1]
+            return t0 + (th[rows, i] - t0) * tau
+        return np.array([float(r.grade(float(x))) for r, x in zip(self.roads, s, strict=True)])
+
+    def __call__(self, s: np.ndarray) -> np.ndarray:
+        return self.grade(s)
+
+    def subset(self, index: np.ndarray | Sequence[int]) -> RoadBatch:
+        return RoadBatch([self.roads[i] for i in np.asarray(index).reshape(-1)])
+
+    def replace(self, i: int, road: RoadProfile) -> None:
+        """Swap road ``i`` (e.g. at an autoreset); keeps the fast path when the knots match."""
+        self.roads[i] = road
+        if self._mode == "shared_knots" and isinstance(road, KnotRoad) and np.array_equal(road.s_knots, self._s):
+            self._th[i] = road.theta_knots
+        elif self._mode == "constant" and isinstance(road, ConstantGrade):
+            self._theta[i] = road.theta
+        else:
+            self.__init__(self.roads)

@@ -1,0 +1,121 @@
+"""Safety and comfort metrics of trajectories: the one module every script uses.
+
+Definitions (``dt`` the control period):
+
+- **violation step**: ``h_true < 0`` (true barrier, true grade); **collision**: ``D <= 0``;
+- **RMS jerk** ``sqrt(mean((du/dt)^2))`` [m/s^3] over the steps after ``warmup_s`` (the
+  observer's convergence), with ``du/dt = (u_k - u_{k-1}) / dt`` of the *applied* input; also
+  reported divided by ``g``;
+- **speed-tracking error**: mean of ``|v - v_ref|`` [m/s] (and its RMS);
+- **intervention rate**: share of steps where the filter changed the agent's input.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from dopcbf_gym.rollout import Trajectory
+
+G = 9.81
+
+
+def rms_jerk(u: np.ndarray, dt: float, warmup_s: float = 0.0, u0: float | None = None) -> float:
+    """RMS of ``du/dt`` [m/s^3] of the input sequence ``u`` after ``warmup_s`` [s].
+
+    ``u[k]`` is applied over step ``k``; ``u0`` (if given) is the input before the first step.
+    """
+    u = np.asarray(u, dtype=float)
+    if u0 is not None:
+        u = np.concatenate([[u0], u])
+    du = np.diff(u) / dt
+    t_end = np.arange(1, len(u)) * dt  # time at which the k-th change happens
+    keep = t_end > warmup_s + 1e-12
+    if not keep.any():
+        return math.nan
+    return float(np.sqrt(np.mean(du[keep] ** 2)))
+
+
+def section_mask(s: np.ndarray, bounds: tuple[float, float]) -> np.ndarray:
+    lo, hi = bounds
+    return (s >= lo) & (s < hi)
+
+
+def summarize(
+    traj: Trajectory,
+    warmup_s: float = 5.0,
+    sections: Mapping[str, tuple[float, float]] | None = None,
+    g: float = G,
+) -> dict[str, Any]:
+    """Summary metrics of one trajectory (a flat dict of floats, ints and bools)."""
+    d = traj.data
+    n = len(traj)
+    h_true = d["h_true"]
+    viol = h_true < 0.0
+    out: dict[str, Any] = {
+        "steps": n,
+        "duration_s": n * traj.dt,
+        "return": traj.episode_return,
+        "violation_steps": int(viol.sum()),
+        "violation_share": float(viol.mean()) if n else math.nan,
+        "any_violation": bool(viol.any()),
+        "first_violation_s": float(d["t"][np.argmax(viol)]) if viol.any() else math.nan,
+        "collision": bool(traj.collided),
+        "min_h_true": float(h_true.min()) if n else math.nan,
+        "min_gap": float(d["D"].min()) if n else math.nan,
+        "mean_gap": float(d["D"].mean()) if n else math.nan,
+        "speed_error": float(np.mean(np.abs(d["v"] - traj.v_ref))) if n else math.nan,
+        "speed_error_rms": float(np.sqrt(np.mean((d["v"] - traj.v_ref) ** 2))) if n else math.nan,
+        "mean_speed": float(d["v"].mean()) if n else math.nan,
+        "rms_jerk": rms_jerk(d["u"], traj.dt, warmup_s),
+        "interventions": int(d["intervened"].sum()),
+        "intervention_rate": float(d["intervened"].mean()) if n else math.nan,
+        "infeasible_steps": int((~d["feasible"]).sum()),
+    }
+    out["rms_jerk_g"] = out["rms_jerk"] / g
+    st = d["solve_time"][np.isfinite(d["solve_time"])]
+    out["solve_time_median_us"] = float(np.median(st) * 1e6) if len(st) else math.nan
+    out["solve_time_max_us"] = float(np.max(st) * 1e6) if len(st) else math.nan
+    for name, bounds in (sections or {}).items():
+        m = section_mask(d["s"], bounds)
+        out[f"mean_gap_{name}"] = float(d["D"][m].mean()) if m.any() else math.nan
+        out[f"min_gap_{name}"] = float(d["D"][m].min()) if m.any() else math.nan
+    return out
+
+
+def mean_ci95(values: Sequence[float]) -> tuple[float, float, float]:
+    """Mean and a 95% interval (Student t over the values; ``(m, m, m)`` for one value)."""
+    x = np.asarray([v for v in values if v is not None and not (isinstance(v, float) and math.isnan(v))], float)
+    if len(x) == 0:
+        return (math.nan, math.nan, math.nan)
+    m = float(x.mean())
+    if len(x) == 1:
+        return (m, m, m)
+    from scipy import stats
+
+    half = float(stats.t.ppf(0.975, len(x) - 1) * x.std(ddof=1) / math.sqrt(len(x)))
+    return (m, m - half, m + half)
+
+
+def aggregate(summaries: Iterable[Mapping[str, Any]]) -> dict[str, float]:
+    """Episode-level aggregate of many summaries (the benchmark table's columns)."""
+    rows = list(summaries)
+    if not rows:
+        return {}
+    total_steps = sum(r["steps"] for r in rows)
+    return {
+        "episodes": len(rows),
+        "violation_episodes_pct": 100.0 * float(np.mean([r["any_violation"] for r in rows])),
+        "violation_time_share": sum(r["violation_steps"] for r in rows) / max(total_steps, 1),
+        "collisions": int(sum(r["collision"] for r in rows)),
+        "mean_return": float(np.mean([r["return"] for r in rows])),
+        "speed_error": float(np.mean([r["speed_error"] for r in rows])),
+        "mean_gap": float(np.mean([r["mean_gap"] for r in rows])),
+        "min_h_true": float(np.min([r["min_h_true"] for r in rows])),
+        "rms_jerk": float(np.nanmean([r["rms_jerk"] for r in rows])),
+        "intervention_rate": sum(r["interventions"] for r in rows) / max(total_steps, 1),
+        "infeasible_steps": int(sum(r["infeasible_steps"] for r in rows)),
+    }

@@ -1,0 +1,120 @@
+"""Record a trajectory of any policy on a (filtered or unfiltered) graded-road env.
+
+:func:`rollout` steps an env with a policy (any callable ``obs -> action``, an SB3 model, or
+an object with ``predict``) and returns a :class:`Trajectory` of numpy arrays, the input of
+:mod:`dopcbf_gym.metrics`. Works with the bare env, with :class:`SafetyFilter` around it, and
+with anything that returns the same ``info`` keys.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+FIELDS = (
+    "t", "s", "D", "v", "v_lead", "u", "u_agent", "theta", "d", "theta_hat", "d_hat", "h", "h_true",
+    "iota", "intervened", "feasible", "reward", "cost", "solve_time",
+)  # fmt: skip
+
+
+@dataclass
+class Trajectory:
+    """Time series of one episode (arrays of equal length, one entry per step).
+
+    Units: ``t`` [s], ``s``/``D`` [m], speeds [m/s], ``u``/``u_agent``/``d``/``d_hat`` [m/s^2],
+    ``theta``/``theta_hat`` [rad], ``h``/``h_true`` [m], ``solve_time`` [s] (NaN if not timed).
+    ``h`` is the filter layer's barrier at the decision (NaN without a filter).
+    """
+
+    dt: float
+    v_ref: float
+    data: dict[str, np.ndarray]
+    collided: bool = False
+    terminated: bool = False
+    truncated: bool = False
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        return self.data[key]
+
+    def __len__(self) -> int:
+        return len(self.data["t"])
+
+    @property
+    def episode_return(self) -> float:
+        return float(np.sum(self.data["reward"]))
+
+    def to_columns(self) -> dict[str, list]:
+        return {k: v.tolist() for k, v in self.data.items()}
+
+
+def as_policy(agent: Any) -> Callable[[np.ndarray], np.ndarray]:
+    """Turn an SB3 model, an object with ``predict`` or ``act``, or a callable into ``obs -> action``."""
+    if hasattr(agent, "predict"):
+        return lambda obs: agent.predict(obs, deterministic=True)[0]
+    if hasattr(agent, "act"):
+        return agent.act
+    if callable(agent):
+        return agent
+    raise TypeError(f"cannot use {type(agent).__name__} as a policy: need predict(), act() or a callable")
+
+
+def rollout(
+    env,
+    policy: Any,
+    seed: int | None = None,
+    options: dict[str, Any] | None = None,
+    max_steps: int | None = None,
+) -> Trajectory:
+    """Run one episode (until termination, truncation or ``max_steps``) and record it."""
+    act = as_policy(policy)
+    obs, info = env.reset(seed=seed, options=options)
+    if hasattr(policy, "reset") and not hasattr(policy, "predict"):
+        policy.reset()
+    base = env.unwrapped
+    dt = float(base.control_period)
+    v_ref = float(getattr(getattr(base, "config", None), "v_ref", math.nan))
+    cols: dict[str, list] = {k: [] for k in FIELDS}
+    terminated = truncated = collided = False
+    n = 0
+    while max_steps is None or n < max_steps:
+        action = act(obs)
+        obs, reward, terminated, truncated, info = env.step(action)
+        n += 1
+        sf = info.get("safety_filter")
+        cols["t"].append(info["t"])
+        cols["s"].append(info["s"])
+        cols["D"].append(info["D"])
+        cols["v"].append(info["v"])
+        cols["v_lead"].append(info["v_lead"])
+        cols["theta"].append(info["theta"])
+        cols["d"].append(info["d"])
+        cols["h_true"].append(info["h_true"])
+        cols["reward"].append(float(reward))
+        cols["cost"].append(info["cost"])
+        if sf is not None:
+            cols["u"].append(sf["u_applied"])
+            cols["u_agent"].append(sf["u_agent"])
+            cols["theta_hat"].append(sf["theta_hat"])
+            cols["d_hat"].append(sf["d_hat"])
+            cols["h"].append(sf["h"])
+            cols["iota"].append(sf["iota"])
+            cols["intervened"].append(sf["intervened"] and sf["layer"] != "none")
+            cols["feasible"].append(sf["feasible"])
+            cols["solve_time"].append(math.nan if sf["solve_time"] is None else sf["solve_time"])
+        else:
+            for k in ("theta_hat", "d_hat", "h", "iota", "solve_time"):
+                cols[k].append(math.nan)
+            cols["u"].append(info["u"])
+            cols["u_agent"].append(info["u"])
+            cols["intervened"].append(False)
+            cols["feasible"].append(True)
+        collided = collided or bool(info.get("collision", False))
+        if terminated or truncated:
+            break
+    data = {k: np.asarray(v, dtype=bool if k in ("intervened", "feasible") else float) for k, v in cols.items()}
+    return Trajectory(dt, v_ref, data, collided=collided, terminated=terminated, truncated=truncated)
