@@ -4,7 +4,11 @@
 
 - ``dopcbf_gym/GradedACC-v0``: adaptive cruise control on a graded road (no filter);
 - ``dopcbf_gym/GradedACCShielded-v0``: the same, wrapped in the safety filter
-  (``gym.make(..., layer="dopcbf")``; other keyword arguments go to the env).
+  (``gym.make(..., layer="dopcbf")``; other keyword arguments go to the env);
+- ``dopcbf_gym/HighwayGraded-v0``: highway-env traffic with a graded road.
+
+``gym.make_vec("dopcbf_gym/GradedACC-v0", num_envs=N, vectorization_mode="vector_entry_point")``
+gives the native batched engine.
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ def _register() -> None:
         register(
             id="dopcbf_gym/GradedACC-v0",
             entry_point="dopcbf_gym.envs.graded_acc:GradedACCEnv",
+            vector_entry_point="dopcbf_gym.vector.vector_env:GradedACCVectorEnv",
             max_episode_steps=MAX_EPISODE_STEPS,
         )
     if "dopcbf_gym/GradedACCShielded-v0" not in registry:
@@ -33,6 +38,11 @@ def _register() -> None:
             id="dopcbf_gym/GradedACCShielded-v0",
             entry_point="dopcbf_gym.wrappers.safety_filter:make_shielded_env",
             max_episode_steps=MAX_EPISODE_STEPS,
+        )
+    if "dopcbf_gym/HighwayGraded-v0" not in registry:
+        register(
+            id="dopcbf_gym/HighwayGraded-v0",
+            entry_point="dopcbf_gym.envs.highway_graded:HighwayGradedEnv",
         )
 
 
