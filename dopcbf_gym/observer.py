@@ -41,11 +41,22 @@ def road_grade_observer_step(z, v_prev, v_new, u, gain_d, dt, model: ACCModel):
     ``z`` is the observer state, ``v_prev``/``v_new`` the measured speeds [m/s] at the start
     and end of the period, ``u`` the applied acceleration [m/s^2], ``gain_d`` [1/s] the
     discrete gain. ``d_hat = z + gain_d v``.
+
+    Standstill: a car that ends the period at ``v = 0`` is held by its brakes, so the speed
+    carries no information on ``d`` (and, not moving, the car sees no change of grade); the
+    estimate is then held.
     """
     d_hat_prev = z + gain_d * v_prev
     f_mean = 0.5 * (model.f_v(v_prev) + model.f_v(v_new))
-    z = z - dt * gain_d * (f_mean + u + d_hat_prev)
-    return z, z + gain_d * v_new
+    z_new = z - dt * gain_d * (f_mean + u + d_hat_prev)
+    d_hat = z_new + gain_d * v_new
+    if isinstance(v_new, np.ndarray):
+        moving = v_new > 0.0
+        d_hat = np.where(moving, d_hat, d_hat_prev)
+        return d_hat - gain_d * v_new, d_hat
+    if v_new > 0.0:
+        return z_new, d_hat
+    return d_hat_prev - gain_d * v_new, d_hat_prev
 
 
 def theta_from_disturbance(d_hat: ArrayLike, g: float, theta_max: float) -> ArrayLike:
@@ -169,7 +180,8 @@ class RoadGradeObserver:
             raise RuntimeError("observer used before reset()")
         self.z, self.d_hat = road_grade_observer_step(self.z, self.v, v_new, u, self.gain_d, self.dt, self.model)
         self.v = v_new
-        self.error_bound = error_bound_step(self.error_bound, self.gain, self.dt, self.omega)
+        if v_new > 0.0:  # at standstill the estimate (and its error) is held
+            self.error_bound = error_bound_step(self.error_bound, self.gain, self.dt, self.omega)
         return self.d_hat
 
     @property

@@ -1,0 +1,199 @@
+"""Env and wrapper: API checkers, info, bad input, registration, rendering."""
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+import dopcbf_gym  # noqa: F401  (registers the envs)
+from dopcbf_gym.envs import GradedACCEnv
+from dopcbf_gym.model import ACCModel, VehicleParams
+from dopcbf_gym.wrappers import LAYERS, SafetyFilter
+
+
+def _no_warnings(fn, *args, **kwargs):
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        fn(*args, **kwargs)
+    assert [str(x.message) for x in w] == []
+
+
+@pytest.mark.parametrize("env_id", ["dopcbf_gym/GradedACC-v0", "dopcbf_gym/GradedACCShielded-v0"])
+def test_checkers_pass_without_warnings(env_id):
+    _no_warnings(check_env, gym.make(env_id).unwrapped)
+    _no_warnings(check_env, gym.make(env_id, render_mode="rgb_array").unwrapped)
+    _no_warnings(sb3_check_env, gym.make(env_id).unwrapped, warn=True)
+
+
+@pytest.mark.parametrize("layer", LAYERS)
+def test_wrapper_passes_checkers_for_every_layer(layer):
+    _no_warnings(sb3_check_env, SafetyFilter(GradedACCEnv(), layer=layer), warn=True)
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        check_env(SafetyFilter(GradedACCEnv(), layer=layer), skip_render_check=True)
+    # the only message is Gymnasium's notice that it was handed a wrapper
+    assert all("different from the unwrapped version" in str(x.message) for x in w)
+
+
+def test_registration_and_time_limit():
+    env = gym.make("dopcbf_gym/GradedACC-v0", road="flat")
+    env.reset(seed=0)
+    n = 0
+    while True:
+        _, _, term, trunc, _ = env.step(np.zeros(1, np.float32))
+        n += 1
+        if term or trunc:
+            break
+    assert trunc and not term and n == dopcbf_gym.MAX_EPISODE_STEPS
+
+
+def test_info_contents_and_cost():
+    env = GradedACCEnv(road="three_section", initial_gap=40.0)  # starts inside the unsafe set
+    _, info = env.reset(seed=0)
+    assert info["h_true"] < 0 and info["cost"] == 1.0
+    _, r, _, _, info = env.step(np.array([0.5], np.float32))
+    for key in ("cost", "h_true", "theta", "d", "D", "v", "v_lead", "s", "t", "u", "jerk", "reward_terms"):
+        assert key in info
+    assert info["u"] == pytest.approx(0.5 * 0.3 * 9.81)
+    terms = info["reward_terms"]
+    assert r == pytest.approx(terms["speed"] + terms["jerk"] + terms["collision"])
+    assert info["jerk"] == pytest.approx(info["u"] / 0.1)
+
+
+def test_collision_terminates_with_penalty():
+    env = GradedACCEnv(road="flat", initial_gap=5.0, initial_speed=30.0)
+    env.reset(seed=0)
+    for _ in range(50):
+        _, r, term, _, info = env.step(np.ones(1, np.float32))
+        if term:
+            break
+    assert term and info["collision"] and info["D"] <= 0
+    assert info["reward_terms"]["collision"] == -env.config.reward.collision
+    with pytest.raises(RuntimeError, match="before reset"):
+        env.step(np.zeros(1, np.float32))
+
+
+def test_action_mapping_and_clipping():
+    env = GradedACCEnv()
+    p = env.model.params
+    assert env.action_to_accel(np.array([-1.0])) == pytest.approx(p.u_min)
+    assert env.action_to_accel(np.array([0.0])) == 0.0
+    assert env.action_to_accel(np.array([1.0])) == pytest.approx(p.u_max)
+    assert env.action_to_accel(np.array([3.0])) == pytest.approx(p.u_max)  # clipped
+    for u in (-7.0, -0.3, 0.0, 1.1, 2.9):
+        assert env.action_to_accel(env.accel_to_action(u)) == pytest.approx(u)
+
+
+@pytest.mark.parametrize(
+    "action, err",
+    [
+        (np.array([np.nan]), "finite"),
+        (np.array([np.inf]), "finite"),
+        (np.array([0.1, 0.2]), "shape"),
+        (np.zeros((1, 1)), "shape"),
+    ],
+)
+def test_bad_actions_raise(action, err):
+    for env in (GradedACCEnv(), SafetyFilter(GradedACCEnv())):
+        env.reset(seed=0)
+        with pytest.raises(ValueError, match=err):
+            env.step(action)
+
+
+@pytest.mark.parametrize(
+    "kwargs, err",
+    [
+        ({"dt": 0.0}, "dt"),
+        ({"dt": float("nan")}, "dt"),
+        ({"substeps": 0}, "substeps"),
+        ({"initial_gap": -1.0}, "initial_gap"),
+        ({"v_reff": 25.0}, "v_reff"),  # misspelt key
+        ({"params": {"mass": -5}}, "mass"),
+        ({"params": {"masss": 1}}, "masss"),
+        ({"reward": {"speed_scale": 0}}, "speed_scale"),
+        ({"leader": {"kind": "teleport"}}, "leader.kind"),
+        ({"road": {"kind": "constant", "theta": -1.2}}, "tyres cannot hold"),
+        ({"road": 3.0}, "road"),
+    ],
+)
+def test_bad_config_raises_naming_the_value(kwargs, err):
+    with pytest.raises((ValueError, TypeError), match=err):
+        GradedACCEnv(**kwargs)
+
+
+def test_bad_wrapper_arguments():
+    with pytest.raises(ValueError, match="layer"):
+        SafetyFilter(GradedACCEnv(), layer="magic")
+    with pytest.raises(ValueError, match="alpha"):
+        SafetyFilter(GradedACCEnv(), gains={"alpha": -1})
+    with pytest.raises(ValueError, match="sigmaa"):
+        SafetyFilter(GradedACCEnv(), gains={"sigmaa": 1})
+    with pytest.raises(TypeError, match="SafetyInterface"):
+        SafetyFilter(gym.make("CartPole-v1"))
+    with pytest.raises(RuntimeError, match="before reset"):
+        SafetyFilter(GradedACCEnv()).step(np.zeros(1))
+    with pytest.raises(ValueError, match="reset option"):
+        GradedACCEnv().reset(options={"raod": "flat"})
+
+
+def test_wrapper_never_modifies_the_callers_action_and_reports():
+    env = SafetyFilter(GradedACCEnv(road="three_section", initial_gap=45.0), layer="dopcbf")
+    assert env.action_space == GradedACCEnv().action_space
+    env.reset(seed=0)
+    action = np.array([1.0], dtype=np.float32)
+    _, _, _, _, info = env.step(action)
+    assert action[0] == 1.0
+    sf = info["safety_filter"]
+    assert sf["intervened"] and sf["u_applied"] < sf["u_agent"]
+    assert sf["action_applied"][0] < 1.0 and sf["action_agent"][0] == 1.0
+    assert info["u"] == pytest.approx(sf["u_applied"])
+    for key in ("feasible", "h", "d_hat", "theta_hat", "iota", "solve_time", "error_bound", "layer"):
+        assert key in sf
+
+
+def test_none_layer_passes_actions_and_runs_observer():
+    env = SafetyFilter(GradedACCEnv(road={"kind": "constant", "theta": 0.1}), layer="none")
+    env.reset(seed=0)
+    for _ in range(30):
+        _, _, _, _, info = env.step(np.array([0.9], np.float32))
+    sf = info["safety_filter"]
+    assert not sf["intervened"] and sf["u_applied"] == sf["u_agent"] == pytest.approx(0.9 * 0.3 * 9.81)
+    assert sf["theta_hat"] == pytest.approx(0.1, abs=1e-3)
+
+
+def test_timing_is_opt_in():
+    env = SafetyFilter(GradedACCEnv(), timing=True)
+    env.reset(seed=0)
+    sf = env.step(np.zeros(1))[4]["safety_filter"]
+    assert sf["solve_time"] > 0
+    env = SafetyFilter(GradedACCEnv())
+    env.reset(seed=0)
+    assert env.step(np.zeros(1))[4]["safety_filter"]["solve_time"] is None
+
+
+def test_mismatched_filter_model_is_used():
+    heavy = ACCModel(VehicleParams(mass=2500.0))
+    env = SafetyFilter(GradedACCEnv(), model=heavy)
+    assert env.barrier.model is heavy and env.observer.model is heavy
+    assert env.iface.acc_model is not heavy
+
+
+def test_intervention_penalty_lowers_reward():
+    kw = dict(road="three_section", initial_gap=45.0)
+    r = []
+    for pen in (0.0, 2.0):
+        env = SafetyFilter(GradedACCEnv(**kw), intervention_penalty=pen)
+        env.reset(seed=0)
+        r.append(env.step(np.ones(1))[1])
+    assert r[1] < r[0]
+
+
+def test_render_rgb_array():
+    env = gym.make("dopcbf_gym/GradedACCShielded-v0", render_mode="rgb_array", road="three_section")
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
+    assert frame.std() > 0  # something is drawn
