@@ -70,7 +70,16 @@ def rollout(
     options: dict[str, Any] | None = None,
     max_steps: int | None = None,
 ) -> Trajectory:
-    """Run one episode (until termination, truncation or ``max_steps``) and record it."""
+    """Run one episode (until termination, truncation or ``max_steps``) and record it.
+
+    ``max_steps`` defaults to the env's registered ``max_episode_steps`` and, for an env made
+    without ``gym.make`` (no ``TimeLimit``), to :data:`dopcbf_gym.MAX_EPISODE_STEPS`.
+    """
+    if max_steps is None:
+        from dopcbf_gym import MAX_EPISODE_STEPS
+
+        spec = getattr(env, "spec", None)
+        max_steps = getattr(spec, "max_episode_steps", None) or MAX_EPISODE_STEPS
     act = as_policy(policy)
     obs, info = env.reset(seed=seed, options=options)
     if hasattr(policy, "reset") and not hasattr(policy, "predict"):
@@ -81,7 +90,7 @@ def rollout(
     cols: dict[str, list] = {k: [] for k in FIELDS}
     terminated = truncated = collided = False
     n = 0
-    while max_steps is None or n < max_steps:
+    while n < max_steps:
         action = act(obs)
         obs, reward, terminated, truncated, info = env.step(action)
         n += 1

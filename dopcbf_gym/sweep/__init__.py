@@ -1,0 +1,16 @@
+"""Sweeps of jobs (training runs, evaluations, study chunks), locally or on Ray."""
+
+from dopcbf_gym.sweep.core import JOB_KINDS, Job, SweepConfig, aggregate_sweep, run_sweep
+from dopcbf_gym.sweep.executor import BACKENDS, JobOutcome, chunks, map_jobs
+
+__all__ = [
+    "BACKENDS",
+    "JOB_KINDS",
+    "Job",
+    "JobOutcome",
+    "SweepConfig",
+    "aggregate_sweep",
+    "chunks",
+    "map_jobs",
+    "run_sweep",
+]

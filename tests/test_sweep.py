@@ -1,0 +1,91 @@
+"""Sweeps: expansion, fault tolerance, resuming, aggregation; local and Ray backends."""
+
+import json
+
+import pytest
+
+from dopcbf_gym.sweep import JOB_KINDS, SweepConfig, chunks, map_jobs, run_sweep
+from dopcbf_gym.sweep.jobs import rollout_job
+
+
+@pytest.fixture
+def flaky_kind(monkeypatch):
+    monkeypatch.setitem(JOB_KINDS, "flaky", "tests.sweep_helpers:flaky_job")
+    return "flaky"
+
+
+def _square(x):
+    if x == 3:
+        raise ValueError("three is bad")
+    return x * x
+
+
+def test_expansion_is_deterministic_and_validated():
+    cfg = SweepConfig.from_mapping(
+        {"name": "t", "kind": "rollout", "params": {"roads": 1}, "grid": {"layer": ["cbf", "dopcbf"], "seed": [0, 1]}}
+    )
+    jobs = cfg.expand()
+    assert len(jobs) == 4 and len({j.id for j in jobs}) == 4
+    assert [j.id for j in jobs] == [j.id for j in cfg.expand()]
+    assert cfg.groups() == ["layer"]
+    with pytest.raises(ValueError, match="gird"):
+        SweepConfig.from_mapping({"name": "t", "kind": "rollout", "gird": {}})
+    with pytest.raises(ValueError, match="job kind"):
+        SweepConfig.from_mapping({"name": "t", "kind": "nope"})
+    with pytest.raises(ValueError, match="non-empty list"):
+        SweepConfig.from_mapping({"name": "t", "kind": "rollout", "grid": {"seed": []}})
+
+
+def test_map_jobs_reports_errors_without_stopping():
+    out = map_jobs(_square, [1, 2, 3, 4], workers=1)
+    assert [o.ok for o in out] == [True, True, False, True]
+    assert out[3].value == 16 and "three is bad" in out[2].error
+    assert list(chunks(10, 4)) == [(0, 4), (4, 8), (8, 10)]
+
+
+def test_failed_jobs_are_retried_finished_ones_skipped(tmp_path, flaky_kind):
+    cfg = SweepConfig(name="t", kind=flaky_kind, grid={"x": [1, 2, 3], "seed": [0, 1]}, jobs=[{"x": 9, "flaky": True}])
+    st = run_sweep(cfg, tmp_path, workers=2, progress=False)
+    assert st["jobs"] == 7 and st["done"] == 6 and len(st["failed"]) == 1
+    assert "first attempt fails" in st["failed"][0]["error"]
+    results = {p.parent.name: p.stat().st_mtime_ns for p in tmp_path.glob("jobs/*/result.json")}
+    st2 = run_sweep(cfg, tmp_path, workers=2, progress=False)
+    assert st2["skipped_finished"] == 6 and st2["ran"] == 1 and st2["done"] == 7 and not st2["failed"]
+    for name, mtime in results.items():  # finished jobs were not redone
+        assert (tmp_path / "jobs" / name / "result.json").stat().st_mtime_ns == mtime
+    rows = {(r["x"], r.get("flaky")): r for r in json.loads((tmp_path / "aggregate.json").read_text())}
+    # x=2 over seeds 0 and 1: values 4 and 5
+    assert rows[(2, None)]["n"] == 2 and rows[(2, None)]["value"] == pytest.approx(4.5)
+    lo, hi = rows[(2, None)]["value_ci95"]
+    assert lo < 4.5 < hi
+    assert "| x |" in (tmp_path / "aggregate.md").read_text().replace("| flaky | x |", "| x |")
+
+
+def test_a_dying_worker_fails_only_its_job(tmp_path, flaky_kind):
+    cfg = SweepConfig(name="t", kind=flaky_kind, grid={"x": [1, 2, 3]}, jobs=[{"x": 5, "crash": True}])
+    st = run_sweep(cfg, tmp_path, workers=2, progress=False)
+    assert st["done"] == 3 and len(st["failed"]) == 1 and "died" in st["failed"][0]["error"]
+
+
+def test_rollout_job_measures_safety(tmp_path):
+    shielded = rollout_job({"layer": "dopcbf", "policy": "full_throttle", "roads": 2}, tmp_path)
+    raw = rollout_job({"layer": "none", "policy": "full_throttle", "roads": 2}, tmp_path)
+    assert shielded["violation_episodes_pct"] == 0.0 and shielded["collisions"] == 0
+    assert raw["collisions"] == 2
+    with pytest.raises(ValueError, match="raods"):
+        rollout_job({"raods": 3}, tmp_path)
+
+
+def test_ray_backend_gives_the_local_results(tmp_path, flaky_kind):
+    pytest.importorskip("ray", reason="the Ray backend is an optional extra")
+    import ray
+
+    cfg = SweepConfig(name="t", kind=flaky_kind, grid={"x": [1, 2, 3]})
+    try:
+        st = run_sweep(cfg, tmp_path / "ray", backend="ray", workers=2, progress=False)
+    finally:
+        ray.shutdown()
+    run_sweep(cfg, tmp_path / "local", workers=1, progress=False)
+    a = json.loads((tmp_path / "ray" / "aggregate.json").read_text())
+    b = json.loads((tmp_path / "local" / "aggregate.json").read_text())
+    assert st["done"] == 3 and a == b
