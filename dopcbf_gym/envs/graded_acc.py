@@ -133,6 +133,23 @@ def reward_terms(v, u, u_prev, dt: float, collided, v_ref: float, w: RewardConfi
     return speed_term + jerk_term + collision_term, speed_term, jerk_term, collision_term
 
 
+def leader_speed_limit(a, v_lead, dt: float, min_speed: float, max_speed: float):
+    """The leader's scheduled acceleration ``a`` [m/s^2] limited so its speed stays in ``[min_speed, max_speed]``.
+
+    Floats or arrays (the batched engine uses the same formula).
+    """
+    if isinstance(a, np.ndarray) or isinstance(v_lead, np.ndarray):
+        nxt = v_lead + a * dt
+        a_lo = np.where(v_lead > min_speed, np.minimum(0.0, (min_speed - v_lead) / dt), np.maximum(a, 0.0))
+        a_hi = np.maximum(0.0, (max_speed - v_lead) / dt)
+        return np.where(nxt < min_speed, a_lo, np.where(nxt > max_speed, a_hi, a))
+    if v_lead + a * dt < min_speed:
+        return min(0.0, (min_speed - v_lead) / dt) if v_lead > min_speed else max(a, 0.0)
+    if v_lead + a * dt > max_speed:
+        return max(0.0, (max_speed - v_lead) / dt)
+    return a
+
+
 class GradedACCEnv(gym.Env):
     """Adaptive cruise control behind a leader on a road of varying grade.
 
@@ -328,13 +345,7 @@ class GradedACCEnv(gym.Env):
             return 0.0
         while self._lead_idx < len(self._lead_times) - 1 and self.t >= self._lead_times[self._lead_idx]:
             self._lead_idx += 1
-        a = self._lead_acc[self._lead_idx]
-        dt = self.config.dt
-        if self.v_lead + a * dt < lc.min_speed:
-            a = min(0.0, (lc.min_speed - self.v_lead) / dt) if self.v_lead > lc.min_speed else max(a, 0.0)
-        elif self.v_lead + a * dt > lc.max_speed:
-            a = max(0.0, (lc.max_speed - self.v_lead) / dt)
-        return a
+        return leader_speed_limit(self._lead_acc[self._lead_idx], self.v_lead, self.config.dt, lc.min_speed, lc.max_speed)
 
     # --- rendering -----------------------------------------------------------------------
     def render(self):

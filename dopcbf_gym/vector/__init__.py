@@ -1,0 +1,29 @@
+"""The vectorised engine: batched core, a native ``gymnasium.vector.VectorEnv`` and an SB3 ``VecEnv``.
+
+- :class:`~dopcbf_gym.vector.engine.BatchedACC`: ``N`` plants + observers + safety filters as arrays;
+- :class:`GradedACCVectorEnv`: ``gym.make_vec("dopcbf_gym/GradedACC-v0", num_envs=N,
+  vectorization_mode="vector_entry_point", filter="dopcbf")``;
+- :func:`make_sb3_vecenv`: the same as a stable-baselines3 ``VecEnv`` (``dopcbf train --engine batched``).
+"""
+
+from __future__ import annotations
+
+from dopcbf_gym.vector.engine import FILTERS, BatchedACC, StepResult
+from dopcbf_gym.vector.vector_env import GradedACCVectorEnv, make_graded_acc_vector_env
+
+
+def make_sb3_vecenv(
+    num_envs: int,
+    layer: str = "none",
+    seed: int | None = None,
+    env_kwargs: dict | None = None,
+    gains=None,
+    solver: str = "closed_form",
+):
+    """A stable-baselines3 ``VecEnv`` of ``num_envs`` batched graded-road ACC envs (see :mod:`.sb3`)."""
+    from dopcbf_gym.vector.sb3 import make_sb3_vecenv as _make
+
+    return _make(num_envs, layer=layer, seed=seed, env_kwargs=env_kwargs, gains=gains, solver=solver)
+
+
+__all__ = ["FILTERS", "BatchedACC", "GradedACCVectorEnv", "StepResult", "make_graded_acc_vector_env", "make_sb3_vecenv"]

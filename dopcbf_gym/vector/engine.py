@@ -1,0 +1,286 @@
+"""The batched core: ``N`` graded-road ACC plants, observers and safety filters stepped as numpy arrays.
+
+Nothing here re-implements a formula: the plant is :meth:`ACCModel.step`, the roads a
+:class:`~dopcbf_gym.roads.RoadBatch`, the observer :func:`road_grade_observer_step` and
+:func:`error_bound_step`, the barrier :meth:`ACCBarrier.terms`, the projection
+:func:`project_1d` (or a loop over :class:`~dopcbf_gym.qp.ScalarFilterQP` with OSQP, the
+reference), the reward :func:`reward_terms`, the leader :func:`leader_speed_limit` and the
+action map :mod:`dopcbf_gym.interface` -- all of which accept a leading batch axis.
+
+One :meth:`BatchedACC.step` does, for every row, exactly what
+``SafetyFilter(GradedACCEnv).step`` does for one env (same order of operations, so that the
+two agree to round-off): map the action to ``u_ref``, evaluate the barrier with the current
+``d_hat``, project, re-map the applied action for the plant, integrate RK4, advance the
+observer, compute reward, cost and ``h_true``.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from dopcbf_gym import _validate as V
+from dopcbf_gym.barriers import ACCBarrier, CBFGains, true_barrier
+from dopcbf_gym.envs.graded_acc import GradedACCConfig, leader_speed_limit, reward_terms
+from dopcbf_gym.interface import piecewise_accel_to_action, piecewise_action_to_accel
+from dopcbf_gym.model import ACCModel
+from dopcbf_gym.observer import RoadGradeObserver, error_bound_step, road_grade_observer_step, theta_from_disturbance
+from dopcbf_gym.qp import SOLVERS, ScalarFilterQP, project_1d
+from dopcbf_gym.roads import RoadBatch, RoadProfile
+
+FILTERS = ("dopcbf", "docbf", "cbf", "robust", "none")
+
+
+class StepResult(NamedTuple):
+    """Per-row results of one batched step (arrays of shape ``(N,)`` unless noted)."""
+
+    reward: np.ndarray
+    collided: np.ndarray  # bool
+    u: np.ndarray  # acceleration the plant received [m/s^2]
+    jerk: np.ndarray  # [m/s^3]
+    speed_term: np.ndarray
+    jerk_term: np.ndarray
+    collision_term: np.ndarray
+    theta: np.ndarray  # true grade at the new position [rad]
+    h_true: np.ndarray  # [m]
+    # the safety filter (None when the engine has no filter)
+    action_agent: np.ndarray | None  # (N,) normalised
+    action_applied: np.ndarray | None  # (N,) normalised
+    u_agent: np.ndarray | None  # [m/s^2]
+    u_filter: np.ndarray | None  # the filter's solution [m/s^2] (what the observer is told)
+    intervened: np.ndarray | None
+    feasible: np.ndarray | None
+    h: np.ndarray | None  # the layer's barrier at the decision [m]
+    iota: np.ndarray | None
+
+
+class BatchedACC:
+    """``N`` copies of the graded-road ACC env, optionally behind the safety filter, as arrays.
+
+    ## Parameters
+    `n`: number of rows; `config`: a :class:`GradedACCConfig` (or dict) shared by all rows;
+    `layer`: `None` (no filter, no observer) or one of :data:`FILTERS` (as
+    :class:`~dopcbf_gym.wrappers.SafetyFilter`); `gains` (:class:`CBFGains` or dict);
+    `solver`: `"closed_form"` (vectorised) or `"osqp"` (a loop over per-row OSQP
+    projectors: the reference); `model`: the :class:`ACCModel` the filter believes (default:
+    the plant's); `intervention_penalty`, `intervention_tol` [m/s^2] as in the wrapper.
+
+    ## State (arrays of shape `(N,)`, SI units)
+    `D` [m], `v` [m/s], `s` [m], `v_lead` [m/s], `t` [s], `u_prev` [m/s^2]; with a filter also
+    the observer's `z`, `d_hat` [m/s^2], `v_obs` [m/s] and `error_bound` [m/s^2].
+    Rows are (re)initialised with :meth:`set_rows`; state arrays are replaced (never written in
+    place) by :meth:`step`, so arrays handed out stay valid.
+    """
+
+    def __init__(
+        self,
+        n: int,
+        config: GradedACCConfig | dict | None = None,
+        layer: str | None = None,
+        gains: CBFGains | dict | None = None,
+        solver: str = "closed_form",
+        model: ACCModel | None = None,
+        intervention_penalty: float = 0.0,
+        intervention_tol: float = 1e-6,
+        observer_discretization: str = "exact",
+    ) -> None:
+        self.n = V.positive_int("n", n)
+        self.config = V.from_mapping(GradedACCConfig, config, "GradedACCConfig")
+        cfg = self.config
+        self.plant = ACCModel(cfg.params)
+        self._u_min, self._u_max = float(cfg.params.u_min), float(cfg.params.u_max)
+        self.layer = None if layer is None else V.choice("filter", layer, FILTERS)
+        self.solver = V.choice("solver", solver, SOLVERS)
+        self.gains = V.from_mapping(CBFGains, gains, "gains")
+        self.filter_model = self.plant if model is None else model
+        if not isinstance(self.filter_model, ACCModel):
+            raise TypeError(f"model must be an ACCModel, got {type(self.filter_model).__name__}")
+        self.intervention_penalty = V.nonnegative("intervention_penalty", intervention_penalty)
+        self.intervention_tol = V.nonnegative("intervention_tol", intervention_tol)
+        self._leader = cfg.leader
+        z = np.zeros(self.n)
+        self.D, self.v, self.s, self.v_lead, self.t, self.u_prev = (z.copy() for _ in range(6))
+        self.roads: RoadBatch | None = None
+        self._lead_times = self._lead_acc = None
+        self._lead_len = self._lead_idx = None
+        self._rows = np.arange(self.n)
+        if self.layer is not None:
+            self.barrier = ACCBarrier(
+                "dopcbf" if self.layer == "none" else self.layer, self.filter_model, self.gains
+            )
+            # one validated source for the discrete gain and the initial error bound
+            ref = RoadGradeObserver(
+                self.filter_model,
+                self.gains.observer_gain,
+                cfg.dt,
+                omega=self.gains.omega,
+                discretization=observer_discretization,
+            )
+            self._gain_d, self._e0 = ref.gain_d, ref.e0_bound
+            self.z, self.d_hat, self.v_obs = z.copy(), z.copy(), z.copy()
+            self.error_bound = np.full(self.n, self._e0)
+            self._qps = (
+                [ScalarFilterQP(self._u_min, self._u_max, solver="osqp") for _ in range(self.n)]
+                if self.solver == "osqp" and self.layer != "none"
+                else None
+            )
+
+    # --- rows ---------------------------------------------------------------------------
+    def set_rows(
+        self,
+        index: np.ndarray,
+        D: np.ndarray,
+        v: np.ndarray,
+        v_lead: np.ndarray,
+        roads: list[RoadProfile],
+        lead_schedules: list[tuple[list[float], list[float]]] | None = None,
+    ) -> None:
+        """(Re)start the rows ``index`` at ``s = t = 0`` with the given initial state and roads.
+
+        ``lead_schedules[k] = (times, accelerations)`` of row ``index[k]`` (braking leader).
+        Starts the observers as :meth:`RoadGradeObserver.reset` does (``d_hat = 0``).
+        """
+        index = np.asarray(index, dtype=np.intp).reshape(-1)
+        if len(roads) != len(index):
+            raise ValueError(f"need one road per row: {len(index)} rows, {len(roads)} roads")
+        if self.roads is None:
+            if len(index) != self.n or not np.array_equal(np.sort(index), self._rows):
+                raise ValueError("the first set_rows() call must set every row")
+            order = np.argsort(index)
+            self.roads = RoadBatch([roads[k] for k in order])
+        else:
+            for k, i in enumerate(index):
+                self.roads.replace(int(i), roads[k])
+        for name, val in (("D", D), ("v", v), ("v_lead", v_lead), ("s", 0.0), ("t", 0.0), ("u_prev", 0.0)):
+            arr = getattr(self, name).copy()  # never write into an array handed out
+            arr[index] = val
+            setattr(self, name, arr)
+        if self._leader.kind == "braking":
+            if lead_schedules is None or len(lead_schedules) != len(index):
+                raise ValueError("a braking leader needs one (times, accelerations) schedule per row")
+            self._set_schedules(index, lead_schedules)
+        if self.layer is not None:
+            self.v_obs = self.v_obs.copy()
+            self.v_obs[index] = self.v[index]
+            self.d_hat = self.d_hat.copy()
+            self.d_hat[index] = 0.0
+            self.z = self.z.copy()
+            self.z[index] = 0.0 - self._gain_d * self.v[index]
+            self.error_bound = self.error_bound.copy()
+            self.error_bound[index] = self._e0
+            if self._qps is not None:
+                for i in index:
+                    self._qps[i].reset()
+
+    def _set_schedules(self, index, schedules) -> None:
+        k_max = max(len(t) for t, _ in schedules)
+        if self._lead_times is None or self._lead_times.shape[1] < k_max:
+            width = max(k_max, 0 if self._lead_times is None else self._lead_times.shape[1])
+            times = np.full((self.n, width), np.inf)
+            acc = np.zeros((self.n, width))
+            if self._lead_times is not None:
+                w = self._lead_times.shape[1]
+                times[:, :w], acc[:, :w] = self._lead_times, self._lead_acc
+            self._lead_times, self._lead_acc = times, acc
+            if self._lead_len is None:
+                self._lead_len = np.ones(self.n, dtype=np.intp)
+                self._lead_idx = np.zeros(self.n, dtype=np.intp)
+        for i, (t, a) in zip(index, schedules, strict=True):
+            self._lead_times[i] = np.inf
+            self._lead_acc[i] = 0.0
+            self._lead_times[i, : len(t)] = t
+            self._lead_acc[i, : len(a)] = a
+            self._lead_len[i] = len(t)
+            self._lead_idx[i] = 0
+
+    def _leader_accel(self):
+        if self._leader.kind == "constant":
+            return 0.0
+        idx, rows, times = self._lead_idx, self._rows, self._lead_times
+        last = self._lead_len - 1
+        while True:  # the scalar env's "advance while t >= next switch time", row by row
+            adv = (idx < last) & (self.t >= times[rows, idx])
+            if not adv.any():
+                break
+            idx = idx + adv
+        self._lead_idx = idx
+        lc = self._leader
+        return leader_speed_limit(self._lead_acc[rows, idx], self.v_lead, self.config.dt, lc.min_speed, lc.max_speed)
+
+    # --- the filter ----------------------------------------------------------------------
+    @property
+    def theta_hat(self) -> np.ndarray:
+        p = self.filter_model.params
+        return theta_from_disturbance(self.d_hat, p.g, p.theta_max)
+
+    def _project(self, u_ref, a, b, active):
+        if self._qps is None:
+            return project_1d(u_ref, a, b, self._u_min, self._u_max)
+        u = np.empty(self.n)
+        feasible = np.ones(self.n, dtype=bool)
+        for i in np.flatnonzero(active):
+            res = self._qps[i].solve(float(u_ref[i]), float(a[i]), float(b[i]))
+            u[i], feasible[i] = res.u, res.feasible
+        u[~active] = u_ref[~active]
+        return u, feasible
+
+    # --- one step -------------------------------------------------------------------------
+    def step(self, action: np.ndarray, active: np.ndarray | None = None) -> StepResult:
+        """Step every row with normalised actions ``action`` (N,) already clipped to ``[-1, 1]``.
+
+        ``active`` (bool (N,)) marks the rows whose result is used; with OSQP only those are
+        solved (the others are about to be reset). The state of every row advances.
+        """
+        cfg = self.config
+        u_min, u_max = self._u_min, self._u_max
+        f = None
+        if self.layer is None:
+            u = piecewise_action_to_accel(action, u_min, u_max)
+        else:
+            u_ref = piecewise_action_to_accel(action, u_min, u_max)
+            terms = self.barrier.terms(self.D, self.v, self.v_lead, self.d_hat)
+            if self.layer == "none":
+                u_f, feasible = u_ref, terms.a * u_ref >= terms.b
+            else:
+                u_f, feasible = self._project(
+                    u_ref, terms.a, terms.b, np.ones(self.n, dtype=bool) if active is None else active
+                )
+            intervened = np.abs(u_f - u_ref) > self.intervention_tol
+            applied = np.where(intervened, piecewise_accel_to_action(u_f, u_min, u_max), action)
+            u = piecewise_action_to_accel(applied, u_min, u_max)  # what the env makes of the applied action
+            f = (action, applied, u_ref, u_f, intervened, feasible, terms.h, terms.iota)
+        a_lead = self._leader_accel()
+        self.D, self.v, self.s, self.v_lead = self.plant.step(
+            self.D, self.v, self.s, self.v_lead, u, cfg.dt, self.roads.grade, cfg.substeps, a_lead
+        )
+        self.t = self.t + cfg.dt
+        collided = self.D <= 0.0
+        reward, speed_t, jerk_t, coll_t = reward_terms(
+            self.v, u, self.u_prev, cfg.dt, collided.astype(float), cfg.v_ref, cfg.reward
+        )
+        jerk = (u - self.u_prev) / cfg.dt
+        self.u_prev = u
+        if f is not None:
+            self.z, self.d_hat = road_grade_observer_step(
+                self.z, self.v_obs, self.v, f[3], self._gain_d, cfg.dt, self.filter_model
+            )
+            self.v_obs = self.v
+            self.error_bound = error_bound_step(self.error_bound, self.gains.observer_gain, cfg.dt, self.gains.omega)
+            if self.intervention_penalty > 0.0:
+                reward = reward - self.intervention_penalty * np.where(
+                    f[4], np.abs(f[1] - np.clip(action, -1.0, 1.0)), 0.0
+                )
+        theta, h_true = self.measure()
+        if f is None:
+            f = (None,) * 8
+        return StepResult(reward, collided, u, jerk, speed_t, jerk_t, coll_t, theta, h_true, *f)
+
+    def measure(self) -> tuple[np.ndarray, np.ndarray]:
+        """True grade [rad] at the current positions and the true barrier ``h_true`` [m]."""
+        theta = self.roads.grade(self.s)
+        return theta, true_barrier(self.D, self.v, theta, self.plant)
+
+    def observation(self) -> np.ndarray:
+        """``[D, v, v_lead - v]`` as float32, shape ``(N, 3)`` (the env's observation)."""
+        return np.stack([self.D, self.v, self.v_lead - self.v], axis=1).astype(np.float32)

@@ -1,0 +1,141 @@
+"""A stable-baselines3 ``VecEnv`` over :class:`GradedACCVectorEnv` (same-step autoreset, Monitor-style episode info)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.vec_env import VecEnv
+
+from dopcbf_gym import _validate as V
+from dopcbf_gym.vector.engine import FILTERS
+from dopcbf_gym.vector.vector_env import GradedACCVectorEnv
+
+
+class GradedACCSB3VecEnv(VecEnv):
+    """SB3 view of a :class:`GradedACCVectorEnv` (run internally in ``SameStep`` autoreset mode).
+
+    SB3 semantics, as ``DummyVecEnv`` of ``Monitor``-wrapped envs gives them: ``step`` returns
+    ``(obs, rewards, dones, infos)`` with ``dones = terminated | truncated``; a done sub-env
+    is reset at once and its last observation is in ``infos[i]["terminal_observation"]``,
+    ``infos[i]["TimeLimit.truncated"] = truncated and not terminated``, and
+    ``infos[i]["episode"] = {"r": return, "l": length, "t": seconds since creation}`` (so SB3
+    logs ``rollout/ep_rew_mean``). Every info also has ``cost`` (1.0 when ``h_true < 0``) and,
+    with a filter, ``intervened``. Seeds set by :meth:`seed` (``seed + i``) and options by
+    :meth:`set_options` are used at the next :meth:`reset`.
+    """
+
+    def __init__(self, venv: GradedACCVectorEnv) -> None:
+        if not isinstance(venv, GradedACCVectorEnv):
+            raise TypeError(f"venv must be a GradedACCVectorEnv, got {type(venv).__name__}")
+        if venv.autoreset_mode != gym.vector.AutoresetMode.SAME_STEP:
+            raise ValueError("the SB3 adapter needs a GradedACCVectorEnv with autoreset_mode='SameStep'")
+        self.venv = venv
+        super().__init__(venv.num_envs, venv.single_observation_space, venv.single_action_space)
+        n = venv.num_envs
+        self._ep_ret = np.zeros(n)
+        self._ep_len = np.zeros(n, dtype=np.int64)
+        self._t0 = time.time()
+        self._actions: np.ndarray | None = None
+
+    def reset(self):
+        n = self.num_envs
+        seeds = self._seeds if any(s is not None for s in self._seeds) else None
+        opts = self._options[0] if self._options and self._options[0] else None
+        if any(o != self._options[0] for o in self._options):
+            raise ValueError("the batched engine takes one options dict for all sub-envs")
+        obs, info = self.venv.reset(seed=seeds, options=opts)
+        self._ep_ret[:] = 0.0
+        self._ep_len[:] = 0
+        self.reset_infos = [{} for _ in range(n)]
+        self._reset_seeds()
+        self._reset_options()
+        return obs
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = actions
+
+    def step_wait(self):
+        if self._actions is None:
+            raise RuntimeError("step_wait() called without step_async()")
+        obs, reward, terminated, truncated, info = self.venv.step(np.asarray(self._actions).reshape(self.num_envs, -1))
+        self._actions = None
+        done = terminated | truncated
+        self._ep_ret += reward
+        self._ep_len += 1
+        cost = info["cost"].tolist()
+        sf = info.get("safety_filter")
+        if sf is not None:
+            infos = [{"cost": c, "intervened": iv} for c, iv in zip(cost, sf["intervened"].tolist(), strict=True)]
+        else:
+            infos = [{"cost": c} for c in cost]
+        if done.any():
+            final_obs = info["final_obs"]
+            final_cost = info["final_info"]["cost"]
+            elapsed = round(time.time() - self._t0, 6)
+            for i in np.flatnonzero(done):
+                d = infos[i]
+                d["cost"] = float(final_cost[i])  # the cost of the step that ended the episode
+                d["terminal_observation"] = final_obs[i]
+                d["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
+                d["episode"] = {"r": round(float(self._ep_ret[i]), 6), "l": int(self._ep_len[i]), "t": elapsed}
+                self._ep_ret[i] = 0.0
+                self._ep_len[i] = 0
+        return obs, reward.astype(np.float32), done, infos
+
+    def close(self) -> None:
+        self.venv.close()
+
+    # --- attribute access (per sub-env: the scalar env that draws its resets) ---------------
+    def _targets(self, indices) -> list:
+        return [self.venv._envs[i] for i in self._get_indices(indices)]
+
+    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+        return [getattr(e, attr_name) for e in self._targets(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        raise AttributeError(f"cannot set {attr_name!r} on the batched engine's sub-envs (their state is batched)")
+
+    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list[Any]:
+        return [getattr(e, method_name)(*method_args, **method_kwargs) for e in self._targets(indices)]
+
+    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices=None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        return [None for _ in range(self.num_envs)]
+
+
+def make_sb3_vecenv(
+    num_envs: int,
+    layer: str = "none",
+    seed: int | None = None,
+    env_kwargs: dict | None = None,
+    gains=None,
+    solver: str = "closed_form",
+) -> GradedACCSB3VecEnv:
+    """SB3 ``VecEnv`` of ``num_envs`` batched graded-road ACC envs behind safety layer ``layer``.
+
+    ``layer``: ``"none"`` (no filter) or ``"dopcbf"``, ``"docbf"``, ``"cbf"``, ``"robust"``;
+    ``seed``: sub-env ``i`` is seeded ``seed + i`` at the first reset (as
+    ``make_vec_env(..., seed=seed)`` does for a ``DummyVecEnv``); ``env_kwargs``: the scalar
+    env's config keys plus ``max_episode_steps`` (default 1000) and ``intervention_penalty``;
+    ``gains``: :class:`CBFGains` or dict; ``solver``: ``"closed_form"`` or ``"osqp"``.
+    """
+    V.choice("layer", layer, FILTERS)
+    kwargs = dict(env_kwargs or {})
+    venv = GradedACCVectorEnv(
+        num_envs=num_envs,
+        filter=None if layer == "none" else layer,
+        gains=gains,
+        solver=solver,
+        autoreset_mode="SameStep",
+        **kwargs,
+    )
+    vec = GradedACCSB3VecEnv(venv)
+    if seed is not None:
+        vec.seed(int(seed))
+    return vec

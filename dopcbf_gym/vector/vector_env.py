@@ -1,0 +1,308 @@
+"""``GradedACCVectorEnv``: the native batched ``gymnasium.vector.VectorEnv`` of the graded-road ACC env."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from dopcbf_gym import _validate as V
+from dopcbf_gym.barriers import CBFGains
+from dopcbf_gym.envs.graded_acc import GradedACCConfig, GradedACCEnv
+from dopcbf_gym.model import ACCModel
+from dopcbf_gym.vector.engine import FILTERS, BatchedACC, StepResult
+
+_MODES = {m.value: m for m in AutoresetMode}
+
+
+def _autoreset_mode(mode) -> AutoresetMode:
+    if isinstance(mode, AutoresetMode):
+        return mode
+    if isinstance(mode, str) and mode in _MODES:
+        return _MODES[mode]
+    raise ValueError(f"autoreset_mode must be an AutoresetMode or one of {sorted(_MODES)}, got {mode!r}")
+
+
+class GradedACCVectorEnv(VectorEnv):
+    """``num_envs`` graded-road ACC envs (optionally behind the safety filter) stepped as numpy arrays.
+
+    Equivalent, step by step, to ``num_envs`` copies of ``gym.make("dopcbf_gym/GradedACC-v0")``
+    (each wrapped in :class:`~dopcbf_gym.wrappers.SafetyFilter` when `filter` is set) in a
+    :class:`gymnasium.vector.SyncVectorEnv`, seeded ``seed + i``; only faster.
+    Made by ``gym.make_vec("dopcbf_gym/GradedACC-v0", num_envs=N, vectorization_mode="vector_entry_point", ...)``.
+
+    ## Parameters
+    `num_envs`; `filter`: `None` (default: no filter, no observer), or a layer of the safety
+    filter: `"dopcbf"`, `"docbf"`, `"cbf"`, `"robust"` or `"none"` (observer runs, the action
+    passes unchanged); `gains` (:class:`CBFGains` or dict); `solver`: `"closed_form"`
+    (default, vectorised) or `"osqp"` (a per-env loop over OSQP projectors, the reference);
+    `model`: the :class:`ACCModel` the filter believes (default: the plant's);
+    `intervention_penalty`; `max_episode_steps` (default 1000 = 100 s; `None`: no limit);
+    `autoreset_mode`: `"NextStep"` (default, Gymnasium's), `"SameStep"` or `"Disabled"`;
+    `config` or keyword arguments: the scalar env's :class:`GradedACCConfig` keys (`dt` [s],
+    `road`, `leader`, `reward`, `initial_gap` [m], ...).
+
+    ## Spaces
+    `single_action_space = Box(-1, 1, (1,))`, `action_space` its batch `(N, 1)`;
+    observations `(N, 3)` float32 `[D [m], v [m/s], v_lead - v [m/s]]`.
+
+    ## Autoreset (`NextStep`)
+    A sub-env that terminated (collision) or was truncated (`max_episode_steps`) is reset on
+    the next `step`, whose action for it is ignored; that step returns its reset observation,
+    reward 0, `terminated = truncated = False` and its reset info.
+    `SameStep`: reset within the step; the final observation is in `info["final_obs"]`
+    (object array) and the final info in `info["final_info"]` (masks = done rows).
+
+    ## Seeding
+    `reset(seed=s)` seeds sub-env `i` with `s + i` (or a list of seeds): each sub-env owns a
+    `GradedACCEnv` that draws its random road and leader schedule at every reset, exactly as
+    the scalar env does; autoresets continue each sub-env's own generator.
+
+    ## Info
+    A dict of arrays with `_key` masks (Gymnasium's vector convention), the scalar env's keys:
+    `cost`, `h_true` [m], `collision`, `theta` [rad], `d` [m/s^2], `D`, `v`, `v_lead`, `s`, `t`,
+    `u` [m/s^2], `jerk` [m/s^3], `reward_terms` {`speed`, `jerk`, `collision`}; with a filter
+    `safety_filter` {`layer`, `action_agent` (N, 1), `action_applied` (N, 1), `u_agent`,
+    `u_applied` [m/s^2], `intervened`, `feasible`, `h` [m], `iota`, `d_hat` [m/s^2],
+    `theta_hat` [rad], `error_bound` [m/s^2]}. On a row's reset step the agent/applied actions,
+    `h` and `iota` are NaN (the scalar wrapper reports None/NaN there).
+    """
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        filter: str | None = None,  # noqa: A002 (the documented option name)
+        gains: CBFGains | dict[str, Any] | None = None,
+        solver: str = "closed_form",
+        model: ACCModel | None = None,
+        intervention_penalty: float = 0.0,
+        max_episode_steps: int | None = 1000,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        render_mode: str | None = None,
+        config: GradedACCConfig | dict[str, Any] | None = None,
+        **env_kwargs: Any,
+    ) -> None:
+        if config is not None and env_kwargs:
+            raise TypeError("pass either config or keyword arguments, not both")
+        if render_mode is not None:
+            raise ValueError(f"GradedACCVectorEnv does not render; got render_mode={render_mode!r}")
+        self.num_envs = V.positive_int("num_envs", num_envs)
+        self.config = V.from_mapping(GradedACCConfig, env_kwargs if config is None else config, "GradedACCConfig")
+        if filter is not None:
+            V.choice("filter", filter, FILTERS)
+        self.filter = filter
+        self.max_episode_steps = None if max_episode_steps is None else V.positive_int("max_episode_steps", max_episode_steps)
+        self.autoreset_mode = _autoreset_mode(autoreset_mode)
+        self.metadata = {"autoreset_mode": self.autoreset_mode, "render_modes": []}
+        self.render_mode = None
+        # one scalar env per sub-env: it owns the sub-env's np_random and draws its roads,
+        # initial state and leader schedule at reset (one source of truth for resets)
+        self._envs = [GradedACCEnv(config=self.config) for _ in range(self.num_envs)]
+        self.engine = BatchedACC(
+            self.num_envs,
+            self.config,
+            layer=filter,
+            gains=gains,
+            solver=solver,
+            model=model,
+            intervention_penalty=intervention_penalty,
+        )
+        self.single_action_space = self._envs[0].action_space
+        self.single_observation_space = self._envs[0].observation_space
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        n = self.num_envs
+        self._elapsed = np.zeros(n, dtype=np.int64)
+        self._autoreset = np.zeros(n, dtype=bool)
+        self._all = np.ones(n, dtype=bool)
+        self._all.flags.writeable = False
+        self._layer_arr = np.full(n, filter, dtype=object)
+        self._layer_arr.flags.writeable = False
+        self._started = False
+
+    # --- reset ---------------------------------------------------------------------------
+    def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
+        n = self.num_envs
+        super().reset(seed=seed if isinstance(seed, int) else None)
+        if seed is None:
+            seeds = [None] * n
+        elif isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+            seeds = [int(seed) + i for i in range(n)]
+        elif isinstance(seed, (list, tuple)):
+            if len(seed) != n:
+                raise ValueError(f"seed list must have length num_envs={n}, got length {len(seed)}")
+            seeds = list(seed)
+        else:
+            raise TypeError(f"seed must be None, an int or a list of num_envs ints, got {seed!r}")
+        options = dict(options or {})
+        mask = options.pop("reset_mask", None)
+        if mask is None:
+            index = np.arange(n)
+        else:
+            if not isinstance(mask, np.ndarray) or mask.dtype != np.bool_ or mask.shape != (n,):
+                raise TypeError(f"options['reset_mask'] must be a bool numpy array of shape ({n},), got {mask!r}")
+            if not mask.any():
+                raise ValueError("options['reset_mask'] must contain at least one True value")
+            if not self._started and not mask.all():
+                raise ValueError("the first reset() must reset every sub-env (reset_mask all True)")
+            index = np.flatnonzero(mask)
+        self._reset_rows(index, [seeds[i] for i in index], options or None)
+        self._started = True
+        obs = self.engine.observation()
+        info = self._info(None, index, mask)
+        return obs, info
+
+    def _reset_rows(self, index: np.ndarray, seeds, options) -> None:
+        D, v, vl, roads, sched = [], [], [], [], []
+        braking = self.config.leader.kind == "braking"
+        for i, sd in zip(index, seeds, strict=True):
+            env = self._envs[i]
+            env.reset(seed=sd, options=options)
+            D.append(env.D)
+            v.append(env.v)
+            vl.append(env.v_lead)
+            roads.append(env.road)
+            if braking:
+                sched.append((env._lead_times, env._lead_acc))
+        self.engine.set_rows(index, np.array(D), np.array(v), np.array(vl), roads, sched if braking else None)
+        self._elapsed[index] = 0
+        self._autoreset[index] = False
+
+    # --- step ----------------------------------------------------------------------------
+    def step(self, actions):
+        if not self._started:
+            raise RuntimeError("GradedACCVectorEnv.step() called before reset()")
+        n = self.num_envs
+        a = np.asarray(actions, dtype=np.float64)
+        if a.shape not in ((n, 1), (n,)):
+            raise ValueError(f"actions must have shape ({n}, 1), got shape {a.shape}")
+        a = a.reshape(n)
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"actions must be finite, got {a[~np.isfinite(a)][:3]!r}")
+        a = np.clip(a, -1.0, 1.0)
+        mode = self.autoreset_mode
+        if mode == AutoresetMode.DISABLED and self._autoreset.any():
+            raise RuntimeError(
+                f"sub-envs {np.flatnonzero(self._autoreset).tolist()} are done; with autoreset disabled "
+                "reset them with reset(options={'reset_mask': ...}) before stepping"
+            )
+        pending = self._autoreset.copy() if mode == AutoresetMode.NEXT_STEP else np.zeros(n, dtype=bool)
+        eng = self.engine
+        res = eng.step(a, active=~pending)
+        self._elapsed += 1
+        terminated = res.collided.copy()
+        truncated = (
+            self._elapsed >= self.max_episode_steps if self.max_episode_steps is not None else np.zeros(n, dtype=bool)
+        )
+        reward = res.reward
+        info_extra = {}
+        if pending.any():
+            idx = np.flatnonzero(pending)
+            self._reset_rows(idx, [None] * len(idx), None)
+            reward = reward.copy()
+            reward[idx] = 0.0
+            terminated[idx] = False
+            truncated[idx] = False
+        done = terminated | truncated
+        if mode == AutoresetMode.SAME_STEP and done.any():
+            idx = np.flatnonzero(done)
+            final_obs = np.full(n, None, dtype=object)
+            fo = eng.observation()
+            for i in idx:
+                final_obs[i] = fo[i]
+            final_info = self._info(res, None, None)
+            final_info = _with_mask(final_info, done)
+            self._reset_rows(idx, [None] * len(idx), None)
+            info_extra = {"final_obs": final_obs, "_final_obs": done.copy(), "final_info": final_info, "_final_info": done.copy()}
+            obs = eng.observation()
+            info = self._info(res, idx, None)
+        else:
+            obs = eng.observation()
+            info = self._info(res, np.flatnonzero(pending) if pending.any() else None, None)
+        self._autoreset = done.copy() if mode != AutoresetMode.SAME_STEP else np.zeros(n, dtype=bool)
+        info.update(info_extra)
+        return obs, np.asarray(reward, dtype=np.float64), terminated, truncated, info
+
+    # --- info ----------------------------------------------------------------------------
+    def _info(self, res: StepResult | None, reset_rows: np.ndarray | None, mask: np.ndarray | None) -> dict:
+        """The info dict; ``res=None`` is a reset; ``reset_rows`` were just reset (reset values there)."""
+        eng = self.engine
+        n = self.num_envs
+        fresh = res is None or reset_rows is not None
+        if fresh:
+            theta, h_true = eng.measure()
+        else:
+            theta, h_true = res.theta, res.h_true
+
+        def at_reset(x, value, dtype=float):
+            if res is None:
+                return np.full(n, value, dtype=dtype)
+            if reset_rows is None:
+                return x
+            y = np.array(x, dtype=dtype, copy=True)
+            y[reset_rows] = value
+            return y
+
+        info = {
+            "cost": (h_true < 0.0).astype(np.float64),
+            "h_true": h_true,
+            "collision": at_reset(None if res is None else res.collided, False, bool),
+            "theta": theta,
+            "d": eng.plant.disturbance(theta),
+            "D": eng.D,
+            "v": eng.v,
+            "v_lead": eng.v_lead,
+            "s": eng.s,
+            "t": eng.t,
+            "u": at_reset(None if res is None else res.u, 0.0),
+            "jerk": at_reset(None if res is None else res.jerk, 0.0),
+            "reward_terms": {
+                "speed": at_reset(None if res is None else res.speed_term, 0.0),
+                "jerk": at_reset(None if res is None else res.jerk_term, 0.0),
+                "collision": at_reset(None if res is None else res.collision_term, 0.0),
+            },
+        }
+        if self.filter is not None:
+            f = res
+
+            def col(x):
+                return at_reset(None if f is None else x, np.nan)[:, None]
+
+            info["safety_filter"] = {
+                "layer": self._layer_arr,
+                "action_agent": col(None if f is None else f.action_agent),
+                "action_applied": col(None if f is None else f.action_applied),
+                "u_agent": at_reset(None if f is None else f.u_agent, 0.0),
+                "u_applied": at_reset(None if f is None else f.u_filter, 0.0),
+                "intervened": at_reset(None if f is None else f.intervened, False, bool),
+                "feasible": at_reset(None if f is None else f.feasible, True, bool),
+                "h": at_reset(None if f is None else f.h, np.nan),
+                "iota": at_reset(None if f is None else f.iota, np.nan),
+                "d_hat": eng.d_hat,
+                "theta_hat": eng.theta_hat,
+                "error_bound": eng.error_bound,
+            }
+        return _with_mask(info, self._all if mask is None else mask)
+
+    def close_extras(self, **kwargs: Any) -> None:
+        for env in self._envs:
+            env.close()
+
+
+def _with_mask(info: dict, mask: np.ndarray) -> dict:
+    """Add Gymnasium's ``_key`` masks (recursively) to a dict of arrays."""
+    out = {}
+    for k, val in info.items():
+        out[k] = _with_mask(val, mask) if isinstance(val, dict) else val
+        out[f"_{k}"] = mask
+    return out
+
+
+def make_graded_acc_vector_env(num_envs: int = 1, **kwargs: Any) -> GradedACCVectorEnv:
+    """Same as ``GradedACCVectorEnv(num_envs, **kwargs)`` (a plain function entry point)."""
+    return GradedACCVectorEnv(num_envs=num_envs, **kwargs)
+
+
+__all__ = ["GradedACCVectorEnv", "make_graded_acc_vector_env"]
