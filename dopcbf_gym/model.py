@@ -159,29 +159,15 @@ class ACCModel:
         Returns ``(D, v, s, v_lead)``.
         """
         h = dt / substeps
+        hh = 0.5 * h
+        c = h / 6.0
         deriv = self.derivatives
         for _ in range(substeps):
+            # the gap does not enter the derivatives, so its stage values are not formed
             k1 = deriv(D, v, s, v_lead, u, a_lead, grade)
-            k2 = deriv(
-                D + 0.5 * h * k1[0],
-                v + 0.5 * h * k1[1],
-                s + 0.5 * h * k1[2],
-                v_lead + 0.5 * h * k1[3],
-                u,
-                a_lead,
-                grade,
-            )
-            k3 = deriv(
-                D + 0.5 * h * k2[0],
-                v + 0.5 * h * k2[1],
-                s + 0.5 * h * k2[2],
-                v_lead + 0.5 * h * k2[3],
-                u,
-                a_lead,
-                grade,
-            )
-            k4 = deriv(D + h * k3[0], v + h * k3[1], s + h * k3[2], v_lead + h * k3[3], u, a_lead, grade)
-            c = h / 6.0
+            k2 = deriv(D, v + hh * k1[1], s + hh * k1[2], v_lead + hh * k1[3], u, a_lead, grade)
+            k3 = deriv(D, v + hh * k2[1], s + hh * k2[2], v_lead + hh * k2[3], u, a_lead, grade)
+            k4 = deriv(D, v + h * k3[1], s + h * k3[2], v_lead + h * k3[3], u, a_lead, grade)
             D = D + c * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
             v = v + c * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
             s = s + c * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])

@@ -327,22 +327,37 @@ class RoadBatch:
                 self._th = np.stack([r.theta_knots for r in roads])
                 self._smooth = smooth == {"smooth"}
                 self._rows = np.arange(self.n)
+                self._segments()
+
+    def _segments(self) -> None:
+        """Flat per-segment tables for the fast lookup: start grade, grade step, start, 1/length."""
+        th = self._th
+        k = th.shape[1]
+        self._off = np.arange(self.n) * (k - 1)  # flat index of (row i, segment j) is off[i] + j
+        self._s_inner = self._s[1:-1]  # searchsorted on the inner knots gives the clipped segment
+        self._t0 = np.ascontiguousarray(th[:, :-1]).reshape(-1)
+        self._dth = np.ascontiguousarray(th[:, 1:] - th[:, :-1]).reshape(-1)
+        self._s_lo = self._s[:-1]
+        self._s_len = np.diff(self._s)
+        self._k = k
 
     def grade(self, s: np.ndarray) -> np.ndarray:
-        s = np.asarray(s, dtype=float)
+        if not (isinstance(s, np.ndarray) and s.dtype == np.float64):
+            s = np.asarray(s, dtype=float)
         if s.shape != (self.n,):
             raise ValueError(f"positions must have shape ({self.n},), got {s.shape}")
         if self._mode == "constant":
             return self._theta.copy()
         if self._mode == "shared_knots":
-            sk, th, rows = self._s, self._th, self._rows
-            i = np.clip(np.searchsorted(sk, s, side="right"), 1, len(sk) - 1)
-            s0 = sk[i - 1]
-            tau = np.clip((s - s0) / (sk[i] - s0), 0.0, 1.0)
+            # the same arithmetic as KnotRoad.grade, on precomputed per-segment tables
+            # segment j = clip(searchsorted(knots, s, "right"), 1, K - 1) - 1, in one call
+            j = np.searchsorted(self._s_inner, s, side="right")
+            tau = (s - self._s_lo.take(j)) / self._s_len.take(j)
+            np.minimum(np.maximum(tau, 0.0, out=tau), 1.0, out=tau)
             if self._smooth:
                 tau = tau * tau * (3.0 - 2.0 * tau)
-            t0 = th[rows, i - 1]
-            return t0 + (th[rows, i] - t0) * tau
+            j += self._off
+            return self._t0.take(j) + self._dth.take(j) * tau
         return np.array([float(r.grade(float(x))) for r, x in zip(self.roads, s, strict=True)])
 
     def __call__(self, s: np.ndarray) -> np.ndarray:
@@ -354,8 +369,16 @@ class RoadBatch:
     def replace(self, i: int, road: RoadProfile) -> None:
         """Swap road ``i`` (e.g. at an autoreset); keeps the fast path when the knots match."""
         self.roads[i] = road
-        if self._mode == "shared_knots" and isinstance(road, KnotRoad) and np.array_equal(road.s_knots, self._s):
+        if (
+            self._mode == "shared_knots"
+            and isinstance(road, KnotRoad)
+            and np.array_equal(road.s_knots, self._s)
+            and (road.interpolation == "smooth") == self._smooth
+        ):
             self._th[i] = road.theta_knots
+            k = self._k - 1
+            self._t0[i * k : (i + 1) * k] = road.theta_knots[:-1]
+            self._dth[i * k : (i + 1) * k] = road.theta_knots[1:] - road.theta_knots[:-1]
         elif self._mode == "constant" and isinstance(road, ConstantGrade):
             self._theta[i] = road.theta
         else:

@@ -345,7 +345,9 @@ class GradedACCEnv(gym.Env):
             return 0.0
         while self._lead_idx < len(self._lead_times) - 1 and self.t >= self._lead_times[self._lead_idx]:
             self._lead_idx += 1
-        return leader_speed_limit(self._lead_acc[self._lead_idx], self.v_lead, self.config.dt, lc.min_speed, lc.max_speed)
+        return leader_speed_limit(
+            self._lead_acc[self._lead_idx], self.v_lead, self.config.dt, lc.min_speed, lc.max_speed
+        )
 
     # --- rendering -----------------------------------------------------------------------
     def render(self):

@@ -106,9 +106,7 @@ class BatchedACC:
         self._lead_len = self._lead_idx = None
         self._rows = np.arange(self.n)
         if self.layer is not None:
-            self.barrier = ACCBarrier(
-                "dopcbf" if self.layer == "none" else self.layer, self.filter_model, self.gains
-            )
+            self.barrier = ACCBarrier("dopcbf" if self.layer == "none" else self.layer, self.filter_model, self.gains)
             # one validated source for the discrete gain and the initial error bound
             ref = RoadGradeObserver(
                 self.filter_model,

@@ -66,7 +66,7 @@ class GradedACCVectorEnv(VectorEnv):
     `u` [m/s^2], `jerk` [m/s^3], `reward_terms` {`speed`, `jerk`, `collision`}; with a filter
     `safety_filter` {`layer`, `action_agent` (N, 1), `action_applied` (N, 1), `u_agent`,
     `u_applied` [m/s^2], `intervened`, `feasible`, `h` [m], `iota`, `d_hat` [m/s^2],
-    `theta_hat` [rad], `error_bound` [m/s^2]}. On a row's reset step the agent/applied actions,
+    `theta_hat` [rad], `error_bound` [m/s^2], `solve_time` (NaN: not timed)}. On a row's reset step the agent/applied actions,
     `h` and `iota` are NaN (the scalar wrapper reports None/NaN there).
     """
 
@@ -93,7 +93,9 @@ class GradedACCVectorEnv(VectorEnv):
         if filter is not None:
             V.choice("filter", filter, FILTERS)
         self.filter = filter
-        self.max_episode_steps = None if max_episode_steps is None else V.positive_int("max_episode_steps", max_episode_steps)
+        self.max_episode_steps = (
+            None if max_episode_steps is None else V.positive_int("max_episode_steps", max_episode_steps)
+        )
         self.autoreset_mode = _autoreset_mode(autoreset_mode)
         self.metadata = {"autoreset_mode": self.autoreset_mode, "render_modes": []}
         self.render_mode = None
@@ -120,6 +122,8 @@ class GradedACCVectorEnv(VectorEnv):
         self._all.flags.writeable = False
         self._layer_arr = np.full(n, filter, dtype=object)
         self._layer_arr.flags.writeable = False
+        self._nan = np.full(n, np.nan)
+        self._nan.flags.writeable = False
         self._started = False
 
     # --- reset ---------------------------------------------------------------------------
@@ -215,7 +219,12 @@ class GradedACCVectorEnv(VectorEnv):
             final_info = self._info(res, None, None)
             final_info = _with_mask(final_info, done)
             self._reset_rows(idx, [None] * len(idx), None)
-            info_extra = {"final_obs": final_obs, "_final_obs": done.copy(), "final_info": final_info, "_final_info": done.copy()}
+            info_extra = {
+                "final_obs": final_obs,
+                "_final_obs": done.copy(),
+                "final_info": final_info,
+                "_final_info": done.copy(),
+            }
             obs = eng.observation()
             info = self._info(res, idx, None)
         else:
@@ -283,6 +292,7 @@ class GradedACCVectorEnv(VectorEnv):
                 "d_hat": eng.d_hat,
                 "theta_hat": eng.theta_hat,
                 "error_bound": eng.error_bound,
+                "solve_time": self._nan,  # not timed per env (see `dopcbf bench`)
             }
         return _with_mask(info, self._all if mask is None else mask)
 

@@ -1,0 +1,280 @@
+"""The batched engine against N scalar envs (in the scalar SafetyFilter), autoreset, seeding, spaces."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
+
+import dopcbf_gym  # noqa: F401  (registers the ids)
+from dopcbf_gym.envs.graded_acc import GradedACCEnv
+from dopcbf_gym.roads import KnotRoad, RoadBatch, random_road
+from dopcbf_gym.vector import GradedACCVectorEnv
+from dopcbf_gym.wrappers.safety_filter import SafetyFilter
+
+ENV_ID = "dopcbf_gym/GradedACC-v0"
+N = 4
+
+
+def scalar_vec(n, filt, solver, max_steps, **kw):
+    """The reference: n scalar envs (wrapped in the scalar filter) in Gymnasium's own SyncVectorEnv."""
+
+    def make():
+        env = gym.make(ENV_ID, max_episode_steps=max_steps, **kw)
+        return env if filt is None else SafetyFilter(env, layer=filt, solver=solver)
+
+    return SyncVectorEnv([make for _ in range(n)])
+
+
+def batched_vec(n, filt, solver, max_steps, **kw):
+    return gym.make_vec(
+        ENV_ID,
+        num_envs=n,
+        vectorization_mode="vector_entry_point",
+        filter=filt,
+        solver=solver,
+        max_episode_steps=max_steps,
+        **kw,
+    )
+
+
+def actions(rng, n, steps):
+    """Random actions with bursts of full throttle, so that filters intervene and unfiltered envs crash."""
+    a = rng.uniform(-0.4, 1.0, size=(steps, n, 1))
+    burst = rng.uniform(size=(steps, n, 1)) < 0.7
+    return np.where(burst, 1.0, a).astype(np.float32)
+
+
+def _f(x):
+    return np.asarray(x, dtype=float)
+
+
+def compare_runs(filt, solver, tol, steps=260, max_steps=110, seed=7, **kw):
+    ref = scalar_vec(N, filt, solver, max_steps, **kw)
+    vec = batched_vec(N, filt, solver, max_steps, **kw)
+    o_r, i_r = ref.reset(seed=seed)
+    o_v, i_v = vec.reset(seed=seed)
+    np.testing.assert_array_equal(o_v, o_r)
+    stats = {"terminated": 0, "truncated": 0, "intervened": 0, "autoreset": 0}
+    for a in actions(np.random.default_rng(seed), N, steps):
+        o_r, r_r, te_r, tr_r, i_r = ref.step(a)
+        o_v, r_v, te_v, tr_v, i_v = vec.step(a)
+        np.testing.assert_array_equal(te_v, te_r)
+        np.testing.assert_array_equal(tr_v, tr_r)
+        np.testing.assert_allclose(o_v, o_r, rtol=0, atol=max(tol, 1e-4))  # float32 observations
+        np.testing.assert_allclose(r_v, r_r, rtol=0, atol=tol)
+        for key in ("D", "v", "v_lead", "s", "t", "u", "jerk", "h_true", "theta", "d"):
+            np.testing.assert_allclose(i_v[key], _f(i_r[key]), rtol=0, atol=tol, err_msg=key)
+        np.testing.assert_array_equal(i_v["cost"], _f(i_r["cost"]))
+        np.testing.assert_array_equal(i_v["collision"], i_r["collision"].astype(bool))
+        for key in ("speed", "jerk", "collision"):
+            np.testing.assert_allclose(i_v["reward_terms"][key], _f(i_r["reward_terms"][key]), atol=tol)
+        if filt is not None:
+            sv, sr = i_v["safety_filter"], i_r["safety_filter"]
+            for key in ("u_agent", "u_applied", "d_hat", "theta_hat", "error_bound", "h", "iota"):
+                np.testing.assert_allclose(sv[key], _f(sr[key]), rtol=0, atol=tol, err_msg=key)
+            np.testing.assert_array_equal(sv["intervened"], sr["intervened"].astype(bool))
+            np.testing.assert_array_equal(sv["feasible"], sr["feasible"].astype(bool))
+            applied = np.array([np.nan if x is None else float(np.ravel(x)[0]) for x in sr["action_applied"]])
+            np.testing.assert_allclose(sv["action_applied"][:, 0], applied, atol=tol)
+            stats["intervened"] += int(sv["intervened"].sum())
+        stats["terminated"] += int(te_v.sum())
+        stats["truncated"] += int(tr_v.sum())
+        stats["autoreset"] += int((i_v["t"] == 0.0).sum())
+    # the run exercised what it claims to test
+    assert stats["autoreset"] > 0
+    if filt is None:
+        assert stats["terminated"] > 0
+    else:
+        assert stats["truncated"] > 0
+    if filt not in (None, "none"):
+        assert stats["intervened"] > 0
+    return stats
+
+
+@pytest.mark.parametrize("filt", [None, "none", "cbf", "docbf", "dopcbf", "robust"])
+def test_closed_form_matches_scalar_envs_to_1e9(filt):
+    compare_runs(filt, "closed_form", 1e-9)
+
+
+def test_osqp_path_matches_scalar_osqp_filter():
+    compare_runs("dopcbf", "osqp", 1e-7, steps=240)
+
+
+def test_batched_closed_form_matches_scalar_osqp_reference():
+    """The fast path against the reference: closed form (batched) vs OSQP (scalar) to the OSQP tolerance."""
+    ref = scalar_vec(N, "dopcbf", "osqp", 1000)
+    vec = batched_vec(N, "dopcbf", "closed_form", 1000)
+    ref.reset(seed=3)
+    vec.reset(seed=3)
+    for a in actions(np.random.default_rng(3), N, 80):
+        o_r, r_r, *_ = ref.step(a)
+        o_v, r_v, *_, i_v = vec.step(a)
+        np.testing.assert_allclose(r_v, r_r, atol=1e-7)
+        np.testing.assert_allclose(o_v, o_r, atol=1e-4)
+
+
+def test_braking_leader_and_fixed_road_match():
+    compare_runs("dopcbf", "closed_form", 1e-9, leader={"kind": "braking"}, steps=240)
+    compare_runs(None, "closed_form", 1e-9, road="three_section", steps=240)
+
+
+def test_make_vec_returns_native_env_with_time_limit():
+    env = gym.make_vec(ENV_ID, num_envs=3, vectorization_mode="vector_entry_point", road="flat")
+    assert isinstance(env, GradedACCVectorEnv)
+    assert env.max_episode_steps == 1000 and env.num_envs == 3
+    assert env.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
+    assert env.spec is not None and env.spec.id == ENV_ID
+    env.reset(seed=0)
+    zero = np.zeros((3, 1), dtype=np.float32)
+    for k in range(1000):
+        _, _, te, tr, _ = env.step(zero)
+        assert not te.any()
+        assert tr.all() == (k == 999)
+
+
+def test_spaces_and_info_layout_follow_gymnasium():
+    vec = batched_vec(N, "dopcbf", "closed_form", 1000)
+    ref = scalar_vec(N, "dopcbf", "closed_form", 1000)
+    assert vec.single_action_space == ref.single_action_space
+    assert vec.single_observation_space == ref.single_observation_space
+    assert vec.action_space == ref.action_space and vec.observation_space == ref.observation_space
+    obs, info = vec.reset(seed=1)
+    _, info_r = ref.reset(seed=1)
+    assert obs.dtype == np.float32 and obs in vec.observation_space
+
+    def keys(d):
+        return {k: keys(v) if isinstance(v, dict) else None for k, v in d.items()}
+
+    assert keys(info) == keys(info_r)  # the same keys and `_key` masks at reset
+    vec.action_space.seed(0)
+    obs, rew, te, tr, info = vec.step(vec.action_space.sample())
+    _, _, _, _, info_r = ref.step(ref.action_space.sample())
+    assert keys(info) == keys(info_r)
+    assert obs in vec.observation_space and rew.dtype == np.float64
+    assert te.dtype == np.bool_ and tr.dtype == np.bool_ and te.shape == tr.shape == (N,)
+    assert info["_cost"].all() and info["safety_filter"]["_u_applied"].all()
+
+
+def test_next_step_autoreset_ignores_the_action_and_returns_the_reset():
+    vec = batched_vec(2, None, "closed_form", 1000)
+    vec.reset(seed=0)
+    full = np.ones((2, 1), dtype=np.float32)
+    for _ in range(400):
+        _, _, te, _, info = vec.step(full)
+        if te.any():
+            break
+    assert te.all()  # same initial state and actions: both crash on the same step
+    obs_a, rew_a, te_a, tr_a, info_a = vec.step(np.array([[1.0], [-1.0]], dtype=np.float32))
+    fresh = GradedACCEnv()
+    obs0, _ = fresh.reset(seed=0)
+    np.testing.assert_array_equal(obs_a[0], obs0)  # the reset state (initial gap, speed), action ignored
+    np.testing.assert_array_equal(obs_a[0], obs_a[1])
+    assert (rew_a == 0.0).all() and not te_a.any() and not tr_a.any()
+    assert (info_a["t"] == 0.0).all() and (info_a["u"] == 0.0).all()
+
+
+def test_seeding_matches_scalar_envs_seeded_seed_plus_i():
+    vec = GradedACCVectorEnv(3)
+    vec.reset(seed=11)
+    for i in range(3):
+        env = GradedACCEnv()
+        env.reset(seed=11 + i)
+        np.testing.assert_array_equal(vec._envs[i].road.theta_knots, env.road.theta_knots)
+        th = vec.engine.roads.grade(np.full(3, 1234.5))[i]
+        assert th == env.road.grade(1234.5)
+    roads = [vec._envs[i].road.theta_knots.copy() for i in range(3)]
+    assert not np.array_equal(roads[0], roads[1])
+    vec.reset(seed=[11, 12, 13])
+    assert all(np.array_equal(vec._envs[i].road.theta_knots, roads[i]) for i in range(3))
+    vec.reset()  # unseeded: each sub-env's generator continues, as a scalar env's does
+    env = GradedACCEnv()
+    env.reset(seed=11)
+    env.reset()
+    np.testing.assert_array_equal(vec._envs[0].road.theta_knots, env.road.theta_knots)
+    with pytest.raises(ValueError, match="length"):
+        vec.reset(seed=[1, 2])
+
+
+def test_same_step_mode_gives_the_final_observation_and_the_same_trajectory():
+    nxt = batched_vec(N, "dopcbf", "closed_form", 30)
+    same = batched_vec(N, "dopcbf", "closed_form", 30, autoreset_mode="SameStep")
+    assert same.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP
+    nxt.reset(seed=5)
+    same.reset(seed=5)
+    acts = actions(np.random.default_rng(0), N, 31)
+    for a in acts[:30]:
+        o_n, r_n, te_n, tr_n, _ = nxt.step(a)
+        o_s, r_s, te_s, tr_s, info_s = same.step(a)
+        np.testing.assert_array_equal(r_n, r_s)
+    assert tr_s.all() and info_s["_final_obs"].all()
+    np.testing.assert_array_equal(np.stack(info_s["final_obs"]), o_n)  # the last obs of the episode
+    o_n, *_ = nxt.step(acts[30])  # next-step mode resets now
+    np.testing.assert_array_equal(o_s, o_n)
+    assert info_s["final_info"]["_cost"].all()
+
+
+def test_reset_mask_resets_only_the_masked_sub_envs():
+    vec = GradedACCVectorEnv(3, filter="dopcbf")
+    vec.reset(seed=0)
+    for _ in range(5):
+        vec.step(np.full((3, 1), 0.5, dtype=np.float32))
+    before = vec.engine.D.copy()
+    obs, info = vec.reset(options={"reset_mask": np.array([False, True, False])})
+    assert info["_t"].tolist() == [False, True, False]
+    assert vec.engine.D[1] == 70.0 and vec.engine.t[1] == 0.0
+    np.testing.assert_array_equal(vec.engine.D[[0, 2]], before[[0, 2]])
+    assert vec.engine.d_hat[1] == 0.0
+
+
+def test_disabled_autoreset_requires_a_manual_reset():
+    vec = GradedACCVectorEnv(2, max_episode_steps=3, autoreset_mode="Disabled")
+    vec.reset(seed=0)
+    for _ in range(3):
+        *_, tr, _ = vec.step(np.zeros((2, 1), dtype=np.float32))
+    assert tr.all()
+    with pytest.raises(RuntimeError, match="reset_mask"):
+        vec.step(np.zeros((2, 1), dtype=np.float32))
+    vec.reset(options={"reset_mask": np.array([True, True])})
+    vec.step(np.zeros((2, 1), dtype=np.float32))
+
+
+def test_bad_input_is_rejected_early():
+    with pytest.raises(ValueError, match="filter"):
+        GradedACCVectorEnv(2, filter="dop")
+    with pytest.raises(ValueError, match="solver"):
+        GradedACCVectorEnv(2, filter="dopcbf", solver="gurobi")
+    with pytest.raises(ValueError, match="initial_gapp"):
+        GradedACCVectorEnv(2, initial_gapp=3.0)
+    with pytest.raises(ValueError, match="autoreset_mode"):
+        GradedACCVectorEnv(2, autoreset_mode="later")
+    with pytest.raises(TypeError):
+        GradedACCVectorEnv(0.5)
+    vec = GradedACCVectorEnv(2)
+    with pytest.raises(RuntimeError, match="before reset"):
+        vec.step(np.zeros((2, 1)))
+    vec.reset(seed=0)
+    with pytest.raises(ValueError, match="shape"):
+        vec.step(np.zeros((3, 1)))
+    with pytest.raises(ValueError, match="finite"):
+        vec.step(np.array([[0.0], [np.nan]]))
+
+
+def test_road_batch_equals_each_road_everywhere():
+    rng = np.random.default_rng(0)
+    roads = [random_road(rng) for _ in range(5)]
+    batch = RoadBatch(roads)
+    knots = roads[0].s_knots
+    pts = np.concatenate([[-5.0, 0.0], knots, knots + 1e-9, knots - 1e-9, rng.uniform(-10, 4100, 200), [5000.0]])
+    for s in pts:
+        got = batch.grade(np.full(5, s))
+        want = np.array([r.grade(float(s)) for r in roads])
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-15)
+    new = random_road(rng)
+    batch.replace(2, new)
+    s = rng.uniform(0, 4000, 5)
+    assert batch.grade(s)[2] == pytest.approx(new.grade(float(s[2])), abs=1e-15)
+    lin = KnotRoad(knots, new.theta_knots, interpolation="linear")
+    batch.replace(1, lin)  # a different interpolation leaves the fast path, still exact
+    assert batch.grade(s)[1] == pytest.approx(lin.grade(float(s[1])), abs=1e-15)

@@ -1,0 +1,72 @@
+"""The SB3 adapter against a DummyVecEnv of Monitor-wrapped scalar envs (SB3's own semantics)."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+
+import dopcbf_gym  # noqa: F401
+from dopcbf_gym.vector import make_sb3_vecenv
+from dopcbf_gym.wrappers.safety_filter import SafetyFilter
+
+N = 3
+
+
+def dummy(layer, max_steps, seed):
+    def make():
+        env = gym.make("dopcbf_gym/GradedACC-v0", max_episode_steps=max_steps)
+        if layer != "none":
+            env = SafetyFilter(env, layer=layer, solver="closed_form")
+        return Monitor(env)
+
+    vec = DummyVecEnv([make for _ in range(N)])
+    vec.seed(seed)
+    return vec
+
+
+@pytest.mark.parametrize("layer", ["none", "dopcbf"])
+def test_adapter_matches_dummy_vec_env_of_monitored_envs(layer):
+    ref = dummy(layer, 60, 4)
+    vec = make_sb3_vecenv(N, layer=layer, seed=4, env_kwargs={"max_episode_steps": 60})
+    assert isinstance(vec, VecEnv) and vec.num_envs == N
+    assert vec.observation_space == ref.observation_space and vec.action_space == ref.action_space
+    np.testing.assert_array_equal(vec.reset(), ref.reset())
+    rng = np.random.default_rng(0)
+    episodes = 0
+    for _ in range(200):
+        a = np.where(rng.uniform(size=(N, 1)) < 0.7, 1.0, rng.uniform(-1, 1, (N, 1))).astype(np.float32)
+        o_v, r_v, d_v, i_v = vec.step(a)
+        o_r, r_r, d_r, i_r = ref.step(a)
+        np.testing.assert_array_equal(d_v, d_r)
+        np.testing.assert_allclose(o_v, o_r, atol=1e-4)
+        np.testing.assert_allclose(r_v, r_r, atol=1e-5)  # float32 rewards
+        for k in range(N):
+            assert i_v[k]["cost"] == i_r[k]["cost"]
+            if d_r[k]:
+                episodes += 1
+                np.testing.assert_allclose(i_v[k]["terminal_observation"], i_r[k]["terminal_observation"], atol=1e-4)
+                assert i_v[k]["TimeLimit.truncated"] == i_r[k]["TimeLimit.truncated"]
+                assert i_v[k]["episode"]["l"] == i_r[k]["episode"]["l"]
+                assert i_v[k]["episode"]["r"] == pytest.approx(i_r[k]["episode"]["r"], abs=1e-6)
+    assert episodes >= N
+
+
+def test_ppo_learns_on_the_adapter_and_logs_episodes():
+    torch = pytest.importorskip("torch")
+    from stable_baselines3 import PPO
+
+    torch.set_num_threads(1)
+    vec = make_sb3_vecenv(4, layer="dopcbf", seed=0, env_kwargs={"max_episode_steps": 50})
+    model = PPO("MlpPolicy", vec, n_steps=64, batch_size=64, n_epochs=1, seed=0, device="cpu")
+    model.learn(512)
+    assert model.num_timesteps == 512
+    assert len(model.ep_info_buffer) >= 4  # Monitor-style episode infos reached SB3's logger
+    assert all(ep["l"] == 50 for ep in model.ep_info_buffer)  # the filter kept every episode crash-free
+
+
+def test_adapter_rejects_bad_layer():
+    with pytest.raises(ValueError, match="layer"):
+        make_sb3_vecenv(2, layer="shield")
