@@ -134,11 +134,14 @@ class ACCModel:
             )
 
     # --- the true plant ------------------------------------------------------------------
+    def acceleration(self, v, s, u, grade: Callable[[ArrayLike], ArrayLike]):
+        """True ego acceleration ``-c v^2/M + u - g sin(theta(s))`` [m/s^2] (scalar or batch)."""
+        return self.f_v(v) + u - self.params.g * sin(grade(s))
+
     def derivatives(self, D, v, s, v_lead, u, a_lead, grade: Callable[[ArrayLike], ArrayLike]):
         """Time derivatives of ``(D, v, s, v_lead)`` (scalar or batch)."""
         del D  # the gap does not enter its own dynamics
-        dv = self.f_v(v) + u - self.params.g * sin(grade(s))
-        return v_lead - v, dv, v, a_lead
+        return v_lead - v, self.acceleration(v, s, u, grade), v, a_lead
 
     def step(
         self,
@@ -156,26 +159,31 @@ class ACCModel:
 
         ``grade(s)`` [rad] is evaluated at each RK stage's position. Vehicles do not reverse:
         a speed that would go below zero is held at zero (the brakes hold the car).
-        Returns ``(D, v, s, v_lead)``.
+        Returns ``(D, v, s, v_lead)``. The stages are :meth:`derivatives` written out
+        (``dD = v_l - v``, ``dv =`` :meth:`acceleration`, ``ds = v``, ``dv_l = a_lead``); the
+        gap does not enter them, so its stage values are not formed.
         """
         h = dt / substeps
         hh = 0.5 * h
         c = h / 6.0
-        deriv = self.derivatives
+        acc = self.acceleration
+        batch = isinstance(v, np.ndarray) or isinstance(v_lead, np.ndarray)
         for _ in range(substeps):
-            # the gap does not enter the derivatives, so its stage values are not formed
-            k1 = deriv(D, v, s, v_lead, u, a_lead, grade)
-            k2 = deriv(D, v + hh * k1[1], s + hh * k1[2], v_lead + hh * k1[3], u, a_lead, grade)
-            k3 = deriv(D, v + hh * k2[1], s + hh * k2[2], v_lead + hh * k2[3], u, a_lead, grade)
-            k4 = deriv(D, v + h * k3[1], s + h * k3[2], v_lead + h * k3[3], u, a_lead, grade)
-            D = D + c * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
-            v = v + c * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
-            s = s + c * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
-            v_lead = v_lead + c * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
-            if isinstance(v, np.ndarray):
-                v = np.maximum(v, 0.0)
+            a1 = acc(v, s, u, grade)
+            v2, s2, l2 = v + hh * a1, s + hh * v, v_lead + hh * a_lead
+            a2 = acc(v2, s2, u, grade)
+            v3, s3, l3 = v + hh * a2, s + hh * v2, v_lead + hh * a_lead
+            a3 = acc(v3, s3, u, grade)
+            v4, s4, l4 = v + h * a3, s + h * v3, v_lead + h * a_lead
+            a4 = acc(v4, s4, u, grade)
+            D = D + c * ((v_lead - v) + 2.0 * (l2 - v2) + 2.0 * (l3 - v3) + (l4 - v4))
+            v_new = v + c * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+            s = s + c * (v + 2.0 * v2 + 2.0 * v3 + v4)
+            v_lead = v_lead + c * (a_lead + 2.0 * a_lead + 2.0 * a_lead + a_lead)
+            if batch or isinstance(v_new, np.ndarray):
+                v = np.maximum(v_new, 0.0)
                 v_lead = np.maximum(v_lead, 0.0)
             else:
-                v = max(v, 0.0)
-                v_lead = max(v_lead, 0.0)
+                v = v_new if v_new > 0.0 else 0.0
+                v_lead = v_lead if v_lead > 0.0 else 0.0
         return D, v, s, v_lead

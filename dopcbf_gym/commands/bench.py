@@ -1,0 +1,44 @@
+"""``dopcbf bench``: speed benchmarks (scalar env, wrapper, batched engine, PPO, many-road study)."""
+
+from __future__ import annotations
+
+import argparse
+import os
+
+HELP = "speed benchmarks: env step, wrapper overhead, batched engine, PPO throughput, 1000-road study"
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    from dopcbf_gym.benchmarks import FIGURES
+
+    parser.add_argument(
+        "--figures",
+        nargs="+",
+        default=["scalar", "batched", "ppo", "study"],
+        choices=FIGURES,
+        help="which figures to measure (default: all but the PPO learning curves)",
+    )
+    parser.add_argument("--curves", action="store_true", help="also train PPO on both engines and save the curves")
+    parser.add_argument("--repeats", type=int, default=5, help="repeats per figure (median, min, max)")
+    parser.add_argument("--quick", action="store_true", help="tiny sizes: a smoke run, not the figures")
+    parser.add_argument("--out", default="results/bench/bench.json", help="JSON output (written atomically)")
+    parser.add_argument("--table", default=None, help="also write the Markdown table here")
+
+
+def run(args: argparse.Namespace) -> int:
+    from dopcbf_gym.benchmarks import format_table, run_benchmarks, write_json_atomic
+
+    if args.repeats < 1:
+        raise SystemExit(f"--repeats must be >= 1, got {args.repeats}")
+    figures = list(dict.fromkeys(list(args.figures) + (["curves"] if args.curves else [])))
+    res = run_benchmarks(figures, repeats=args.repeats, quick=args.quick, out_dir=os.path.dirname(args.out) or ".")
+    write_json_atomic(args.out, res)
+    table = format_table(res)
+    print(table)
+    if args.table:
+        tmp = args.table + ".tmp"
+        with open(tmp, "w") as fh:
+            fh.write(table + "\n")
+        os.replace(tmp, args.table)
+    print(f"wrote {args.out}")
+    return 0
