@@ -35,6 +35,8 @@ ArrayLike = float | np.ndarray
 
 def sin(x: ArrayLike) -> ArrayLike:
     """``sin`` for a float (math, fast) or an array (numpy)."""
+    if type(x) is float:  # the scalar env's hot path: skip the isinstance check
+        return math.sin(x)
     return np.sin(x) if isinstance(x, np.ndarray) else math.sin(x)
 
 

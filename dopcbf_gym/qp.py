@@ -11,6 +11,7 @@ constraints cannot be met within the input bounds the filter applies the fallbac
 
 from __future__ import annotations
 
+import math
 import time
 from typing import NamedTuple
 
@@ -108,6 +109,16 @@ class OSQPProjector:
             rho=self._rho0,
         )
 
+        # the one-input, one-row fast path (the ACC filter): the same data handed to OSQP,
+        # with Python floats instead of small arrays, and the matrix update skipped when the
+        # normalised row is unchanged (it is sign(a) up to rounding, so a refactorisation
+        # is needed only when the sign flips)
+        self._scalar = m == 1 and k == 1
+        self._row = 1.0  # the barrier entry of A at setup
+        self._q1 = np.zeros(1)
+        self._Ax1 = np.ones(2)
+        self._lo0, self._hi0 = float(self.u_min[0]), float(self.u_max[0])
+
     def reset(self) -> None:
         """Forget the warm start and the adapted step size, so an episode is reproducible."""
         self._solver.update_settings(rho=self._rho0)
@@ -116,6 +127,9 @@ class OSQPProjector:
     def solve(self, u_ref, A, b) -> QPResult:
         """Project ``u_ref`` (m,) onto ``{A u >= b} ∩ box``; ``A`` is (k, m) or (m,) for k=1."""
         t0 = time.perf_counter()
+        if self._scalar and isinstance(A, float) and isinstance(b, float) and isinstance(u_ref, float):
+            return self._solve_scalar(u_ref, A, b, t0)
+        self._row = math.nan  # the general path always updates the matrix
         A = np.asarray(A, dtype=float).reshape(self.k, self.m)
         b = np.asarray(b, dtype=float).reshape(self.k)
         norms = np.sqrt((A * A).sum(axis=1))
@@ -139,6 +153,31 @@ class OSQPProjector:
         if status not in ("solved", "solved inaccurate"):
             raise RuntimeError(f"OSQP failed to solve the safety QP: status {status!r}")
         u = np.clip(res.x, self.u_min, self.u_max)
+        return QPResult(u, True, status, time.perf_counter() - t0, res.info.iter)
+
+    def _solve_scalar(self, u_ref: float, a: float, b: float, t0: float) -> QPResult:
+        """:meth:`solve` for ``m = k = 1`` with float data: the same arithmetic, fewer array ops."""
+        norm = math.sqrt(a * a)
+        scale = norm if norm > 0.0 else 1.0
+        a_n, b_n = a / scale, b / scale
+        l = self._l
+        l[0] = b_n
+        q = self._q1
+        q[0] = -u_ref
+        s = self._solver
+        if a_n != self._row:
+            self._Ax1[0] = a_n
+            s.update(q=q, l=l, Ax=self._Ax1)
+            self._row = a_n
+        else:
+            s.update(q=q, l=l)
+        res = s.solve(raise_error=False)
+        status = res.info.status
+        if (norm == 0.0 and b > 0.0) or status in ("primal infeasible", "primal infeasible inaccurate"):
+            return QPResult(self.fallback.copy(), False, "infeasible", time.perf_counter() - t0, res.info.iter)
+        if status not in ("solved", "solved inaccurate"):
+            raise RuntimeError(f"OSQP failed to solve the safety QP: status {status!r}")
+        u = np.array([min(max(float(res.x[0]), self._lo0), self._hi0)])
         return QPResult(u, True, status, time.perf_counter() - t0, res.info.iter)
 
 

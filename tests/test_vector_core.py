@@ -93,3 +93,28 @@ def test_engine_rejects_bad_rows():
         eng.set_rows(np.array([0]), 1.0, 1.0, 1.0, [random_road(RNG)])
     with pytest.raises(ValueError, match="one road per row"):
         eng.set_rows(np.arange(3), 1.0, 1.0, 1.0, [random_road(RNG)])
+
+
+def test_osqp_scalar_fast_path_matches_closed_form_and_general_path():
+    """The float fast path of OSQPProjector (skips the matrix update unless the row's sign flips)."""
+    from dopcbf_gym.qp import OSQPProjector
+
+    lo, hi = -7.848, 2.943
+    fast, general = OSQPProjector(lo, hi), OSQPProjector(lo, hi)
+    rng = np.random.default_rng(1)
+    flips = 0
+    prev = 1.0
+    for _ in range(400):
+        a = float(rng.choice([-1.0, 1.0]) * rng.uniform(0.1, 5.0))
+        flips += np.sign(a) != np.sign(prev)
+        prev = a
+        b, u = float(rng.uniform(-10, 10)), float(rng.uniform(-8, 3))
+        rf = fast.solve(u, a, b)
+        rg = general.solve(np.array([u]), np.array([a]), np.array([b]))  # arrays: the general path
+        uc, fc = project_1d(u, a, b, lo, hi)
+        assert rf.feasible == rg.feasible == fc
+        if fc:
+            assert abs(rf.u[0] - uc) < 1e-8 and abs(rg.u[0] - uc) < 1e-8
+        else:
+            assert rf.u[0] == rg.u[0] == lo
+    assert flips > 50
