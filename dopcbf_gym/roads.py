@@ -335,6 +335,13 @@ class RoadBatch:
         k = th.shape[1]
         self._off = np.arange(self.n) * (k - 1)  # flat index of (row i, segment j) is off[i] + j
         self._s_inner = self._s[1:-1]  # searchsorted on the inner knots gives the clipped segment
+        d = np.diff(self._s)
+        # equally spaced knots (random roads): the segment is floor((s - s_0) / ds), clipped;
+        # it differs from the search only within an ulp of a knot, where both neighbours give
+        # the same grade (tau = 1 of one segment is tau = 0 of the next)
+        self._uniform = bool(np.all(d == d[0]))
+        self._ds = float(d[0])
+        self._s_first = float(self._s[0])
         self._t0 = np.ascontiguousarray(th[:, :-1]).reshape(-1)
         self._dth = np.ascontiguousarray(th[:, 1:] - th[:, :-1]).reshape(-1)
         self._s_lo = self._s[:-1]
@@ -351,7 +358,11 @@ class RoadBatch:
         if self._mode == "shared_knots":
             # the same arithmetic as KnotRoad.grade, on precomputed per-segment tables
             # segment j = clip(searchsorted(knots, s, "right"), 1, K - 1) - 1, in one call
-            j = np.searchsorted(self._s_inner, s, side="right")
+            if self._uniform:
+                j = ((s - self._s_first) / self._ds).astype(np.intp)  # truncation; clipped below
+                np.minimum(np.maximum(j, 0, out=j), self._k - 2, out=j)
+            else:
+                j = np.searchsorted(self._s_inner, s, side="right")
             tau = (s - self._s_lo.take(j)) / self._s_len.take(j)
             np.minimum(np.maximum(tau, 0.0, out=tau), 1.0, out=tau)
             if self._smooth:
