@@ -292,10 +292,14 @@ def ppo_curves(
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 3.5))
+    styles = {"scalar": {"lw": 3.0, "alpha": 0.6}, "batched": {"lw": 1.5, "ls": "--"}}
     for name, rows in curves.items():
         if rows:
             ax.plot(
-                [r[0] for r in rows], [r[1] for r in rows], label=f"{name} ({result[name]['steps_per_s']:.0f} steps/s)"
+                [r[0] for r in rows],
+                [r[1] for r in rows],
+                label=f"{name} ({result[name]['steps_per_s']:.0f} steps/s)",
+                **styles[name],
             )
     ax.set_xlabel("env steps")
     if not any(curves.values()):
