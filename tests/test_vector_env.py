@@ -278,3 +278,29 @@ def test_road_batch_equals_each_road_everywhere():
     lin = KnotRoad(knots, new.theta_knots, interpolation="linear")
     batch.replace(1, lin)  # a different interpolation leaves the fast path, still exact
     assert batch.grade(s)[1] == pytest.approx(lin.grade(float(s[1])), abs=1e-15)
+
+
+def test_determinism_and_returned_data_not_reused():
+    """Gymnasium's env-checker properties that apply to a vector env (check_reset_seed_determinism,
+    check_step_determinism, check_returned_data_not_reused): reset/step determinism
+    under a seed, and data handed out is never modified by later steps or resets."""
+    import copy
+
+    def run(env):
+        out = [env.reset(seed=9)]
+        for a in actions(np.random.default_rng(1), N, 120):
+            out.append(env.step(a))
+        return out
+
+    a = batched_vec(N, "dopcbf", "closed_form", 40)
+    b = batched_vec(N, "dopcbf", "closed_form", 40)
+    ra = run(a)
+    rb = run(b)
+    np.testing.assert_equal(ra, rb)  # exact, NaN == NaN, recursing into the info dicts
+    # keep a deep copy of what one step returned, then step/reset more: nothing may change
+    held = a.step(actions(np.random.default_rng(2), N, 1)[0])
+    snapshot = copy.deepcopy(held)
+    for act in actions(np.random.default_rng(3), N, 60):
+        a.step(act)
+    a.reset(options={"reset_mask": np.array([True, False, True, False])})
+    np.testing.assert_equal(held, snapshot)
