@@ -23,16 +23,24 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true", help="tiny sizes: a smoke run, not the figures")
     parser.add_argument("--out", default="results/bench/bench.json", help="JSON output (written atomically)")
     parser.add_argument("--table", default=None, help="also write the Markdown table here")
+    parser.add_argument("--from-json", default=None, help="measure nothing: print (and --table) the table of this JSON")
 
 
 def run(args: argparse.Namespace) -> int:
     from dopcbf_gym.benchmarks import format_table, run_benchmarks, write_json_atomic
 
-    if args.repeats < 1:
-        raise SystemExit(f"--repeats must be >= 1, got {args.repeats}")
-    figures = list(dict.fromkeys(list(args.figures) + (["curves"] if args.curves else [])))
-    res = run_benchmarks(figures, repeats=args.repeats, quick=args.quick, out_dir=os.path.dirname(args.out) or ".")
-    write_json_atomic(args.out, res)
+    if args.from_json:
+        import json
+
+        with open(args.from_json) as fh:
+            res = json.load(fh)
+    else:
+        if args.repeats < 1:
+            raise SystemExit(f"--repeats must be >= 1, got {args.repeats}")
+        figures = list(dict.fromkeys(list(args.figures) + (["curves"] if args.curves else [])))
+        res = run_benchmarks(figures, repeats=args.repeats, quick=args.quick, out_dir=os.path.dirname(args.out) or ".")
+        write_json_atomic(args.out, res)
+        print(f"wrote {args.out}")
     table = format_table(res)
     print(table)
     if args.table:
@@ -40,5 +48,4 @@ def run(args: argparse.Namespace) -> int:
         with open(tmp, "w") as fh:
             fh.write(table + "\n")
         os.replace(tmp, args.table)
-    print(f"wrote {args.out}")
     return 0
