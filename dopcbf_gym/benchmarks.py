@@ -227,12 +227,40 @@ def two_layer_study(n_roads: int, steps: int, dt: float = 0.01, layers: Sequence
     return {layer: batched_road_study(n_roads, steps, layer=layer, dt=dt) for layer in layers}
 
 
-def bench_study(repeats: int, n_roads: int, steps: int) -> dict[str, Any]:
-    """(e) wall time of the ``n_roads`` x ``steps`` x 2-layer study (target: < 60 s at 1000 x 10,000)."""
-    out = time_study(two_layer_study, repeats, n_roads=n_roads, steps=steps)
-    out["env_steps"] = 2 * n_roads * steps
-    out["us_per_env_step"] = out["median"] / out["env_steps"] * 1e6
-    out["config"] = {"n_roads": n_roads, "steps": steps, "dt": 0.01, "layers": ["docbf", "dopcbf"]}
+def load_study(spec: str) -> Callable[..., Any]:
+    """``"package.module:function"`` -> the function (for ``dopcbf bench --study-fn``)."""
+    import importlib
+
+    if not isinstance(spec, str) or ":" not in spec:
+        raise ValueError(f"study function must be given as 'module:function', got {spec!r}")
+    mod, _, name = spec.partition(":")
+    fn = getattr(importlib.import_module(mod), name, None)
+    if not callable(fn):
+        raise ValueError(f"{spec!r} is not a callable")
+    return fn
+
+
+def bench_study(
+    repeats: int,
+    n_roads: int,
+    steps: int,
+    study: Callable[..., Any] | None = None,
+    study_kwargs: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """(e) wall time of a many-road study (target: < 60 s at 1000 roads x 10,000 steps x 2 layers).
+
+    Default: :func:`two_layer_study` on the batched engine with ``n_roads`` and ``steps``; pass
+    ``study`` (and ``study_kwargs``, used instead of the sizes) to time another study function.
+    """
+    if study is None:
+        out = time_study(two_layer_study, repeats, n_roads=n_roads, steps=steps)
+        out["env_steps"] = 2 * n_roads * steps
+        out["us_per_env_step"] = out["median"] / out["env_steps"] * 1e6
+        out["config"] = {"n_roads": n_roads, "steps": steps, "dt": 0.01, "layers": ["docbf", "dopcbf"]}
+        return out
+    kw = dict(study_kwargs or {})
+    out = time_study(study, repeats, **kw)
+    out["config"] = {"study": f"{study.__module__}:{study.__qualname__}", "kwargs": kw}
     return out
 
 
@@ -331,6 +359,8 @@ def run_benchmarks(
     quick: bool = False,
     out_dir: str = "results/bench",
     progress: bool = True,
+    study: Callable[..., Any] | None = None,
+    study_kwargs: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Run the chosen figures; ``quick`` shrinks every size (for a smoke run, not for the figures)."""
     from tqdm import tqdm
@@ -363,7 +393,11 @@ def run_benchmarks(
             1 if quick else max(1, min(repeats, 2)), 1024 if quick else 8192, (8,) if quick else (8, 64)
         ),
         "study": lambda: bench_study(
-            1 if quick else max(1, min(repeats, 3)), 100 if quick else 1000, 200 if quick else 10_000
+            1 if quick else max(1, min(repeats, 3)),
+            100 if quick else 1000,
+            200 if quick else 10_000,
+            study=study,
+            study_kwargs=study_kwargs,
         ),
         "curves": lambda: ppo_curves(out_dir, total_steps=2048 if quick else 40_000),
     }
@@ -411,8 +445,11 @@ def format_table(res: dict[str, Any]) -> str:
     if "study" in res:
         st = res["study"]
         c = st["config"]
-        rows.append((f"(e) study {c['n_roads']} roads x {c['steps']} steps x 2 layers [s]", _fmt(st)))
-        rows.append(("    per env-step [us]", f"{st['us_per_env_step']:.3f}"))
+        if "study" in c:
+            rows.append((f"(e) study {c['study']} {c['kwargs']} [s]", _fmt(st)))
+        else:
+            rows.append((f"(e) study {c['n_roads']} roads x {c['steps']} steps x 2 layers [s]", _fmt(st)))
+            rows.append(("    per env-step [us]", f"{st['us_per_env_step']:.3f}"))
     if "curves" in res:
         cu = res["curves"]
         for name in ("scalar", "batched"):

@@ -54,3 +54,13 @@ def test_study_dopcbf_keeps_full_throttle_safe_and_the_regular_cbf_does_not_know
     np.testing.assert_array_equal(out["min_h_true"], again["min_h_true"])  # seeded roads
     none = batched_road_study(n_roads=6, steps=1200, layer="none", dt=0.01, policy=full_throttle)
     assert none["collided"].all() and (none["interventions"] == 0).all()
+
+
+def test_study_function_is_loaded_by_name():
+    from dopcbf_gym.benchmarks import load_study
+
+    assert load_study("dopcbf_gym.vector.study:batched_road_study") is batched_road_study
+    with pytest.raises(ValueError, match="module:function"):
+        load_study("dopcbf_gym.vector.study.batched_road_study")
+    with pytest.raises(ValueError, match="not a callable"):
+        load_study("dopcbf_gym.vector.study:nothing_here")

@@ -304,3 +304,13 @@ def test_determinism_and_returned_data_not_reused():
         a.step(act)
     a.reset(options={"reset_mask": np.array([True, False, True, False])})
     np.testing.assert_equal(held, snapshot)
+
+
+def test_reset_options_reach_every_sub_env():
+    vec = GradedACCVectorEnv(3, filter="dopcbf")
+    obs, info = vec.reset(seed=0, options={"road": "flat", "initial_gap": 50.0, "leader_speed": 15.0})
+    np.testing.assert_array_equal(obs[:, 0], 50.0)
+    np.testing.assert_array_equal(info["v_lead"], 15.0)
+    np.testing.assert_array_equal(info["theta"], 0.0)
+    with pytest.raises(ValueError, match="unknown reset option"):
+        vec.reset(options={"gap": 1.0})

@@ -23,6 +23,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true", help="tiny sizes: a smoke run, not the figures")
     parser.add_argument("--out", default="results/bench/bench.json", help="JSON output (written atomically)")
     parser.add_argument("--table", default=None, help="also write the Markdown table here")
+    parser.add_argument(
+        "--study-fn",
+        default=None,
+        help="time this study function ('module:function') for figure (e) instead of the built-in one",
+    )
+    parser.add_argument("--study-kwargs", default="{}", help="JSON keyword arguments for --study-fn")
     parser.add_argument("--from-json", default=None, help="measure nothing: print (and --table) the table of this JSON")
 
 
@@ -38,7 +44,23 @@ def run(args: argparse.Namespace) -> int:
         if args.repeats < 1:
             raise SystemExit(f"--repeats must be >= 1, got {args.repeats}")
         figures = list(dict.fromkeys(list(args.figures) + (["curves"] if args.curves else [])))
-        res = run_benchmarks(figures, repeats=args.repeats, quick=args.quick, out_dir=os.path.dirname(args.out) or ".")
+        import json
+
+        from dopcbf_gym.benchmarks import load_study
+
+        study = load_study(args.study_fn) if args.study_fn else None
+        try:
+            study_kwargs = json.loads(args.study_kwargs)
+        except json.JSONDecodeError as exc:
+            raise SystemExit(f"--study-kwargs is not valid JSON: {exc}") from None
+        res = run_benchmarks(
+            figures,
+            repeats=args.repeats,
+            quick=args.quick,
+            out_dir=os.path.dirname(args.out) or ".",
+            study=study,
+            study_kwargs=study_kwargs,
+        )
         write_json_atomic(args.out, res)
         print(f"wrote {args.out}")
     table = format_table(res)
