@@ -45,6 +45,8 @@ def test_adapter_matches_dummy_vec_env_of_monitored_envs(layer):
         np.testing.assert_allclose(r_v, r_r, atol=1e-5)  # float32 rewards
         for k in range(N):
             assert i_v[k]["cost"] == i_r[k]["cost"]
+            if layer != "none":
+                assert i_v[k]["intervened"] == i_r[k]["safety_filter"]["intervened"]
             if d_r[k]:
                 episodes += 1
                 np.testing.assert_allclose(i_v[k]["terminal_observation"], i_r[k]["terminal_observation"], atol=1e-4)

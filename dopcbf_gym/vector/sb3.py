@@ -75,10 +75,13 @@ class GradedACCSB3VecEnv(VecEnv):
         if done.any():
             final_obs = info["final_obs"]
             final_cost = info["final_info"]["cost"]
+            final_sf = info["final_info"].get("safety_filter")
             elapsed = round(time.time() - self._t0, 6)
             for i in np.flatnonzero(done):
                 d = infos[i]
-                d["cost"] = float(final_cost[i])  # the cost of the step that ended the episode
+                d["cost"] = float(final_cost[i])  # the step that ended the episode, not the reset
+                if final_sf is not None:
+                    d["intervened"] = bool(final_sf["intervened"][i])
                 d["terminal_observation"] = final_obs[i]
                 d["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
                 d["episode"] = {"r": round(float(self._ep_ret[i]), 6), "l": int(self._ep_len[i]), "t": elapsed}
