@@ -212,7 +212,10 @@ def test_same_step_mode_gives_the_final_observation_and_the_same_trajectory():
     np.testing.assert_array_equal(np.stack(info_s["final_obs"]), o_n)  # the last obs of the episode
     o_n, *_ = nxt.step(acts[30])  # next-step mode resets now
     np.testing.assert_array_equal(o_s, o_n)
-    assert info_s["final_info"]["_cost"].all()
+    fin = info_s["final_info"]
+    assert fin["_cost"].all() and not any(k.startswith("__") for k in fin)
+    np.testing.assert_allclose(fin["t"], 3.0)  # the last step of a 30-step episode, not the reset
+    assert set(fin) == set(info_s) - {"final_obs", "_final_obs", "final_info", "_final_info"}
 
 
 def test_reset_mask_resets_only_the_masked_sub_envs():

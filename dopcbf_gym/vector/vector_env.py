@@ -216,8 +216,7 @@ class GradedACCVectorEnv(VectorEnv):
             fo = eng.observation()
             for i in idx:
                 final_obs[i] = fo[i]
-            final_info = self._info(res, None, None)
-            final_info = _with_mask(final_info, done)
+            final_info = self._info(res, None, done.copy())
             self._reset_rows(idx, [None] * len(idx), None)
             info_extra = {
                 "final_obs": final_obs,
