@@ -317,3 +317,24 @@ def test_reset_options_reach_every_sub_env():
     np.testing.assert_array_equal(info["theta"], 0.0)
     with pytest.raises(ValueError, match="unknown reset option"):
         vec.reset(options={"gap": 1.0})
+
+
+def test_intervention_penalty_matches_the_wrapper():
+    def make():
+        env = gym.make(ENV_ID, max_episode_steps=1000)
+        return SafetyFilter(env, layer="dopcbf", solver="closed_form", intervention_penalty=0.3)
+
+    ref = SyncVectorEnv([make for _ in range(N)])
+    vec = batched_vec(N, "dopcbf", "closed_form", 1000, intervention_penalty=0.3)
+    plain = batched_vec(N, "dopcbf", "closed_form", 1000)
+    for e in (ref, vec, plain):
+        e.reset(seed=2)
+    penalised = 0
+    for a in actions(np.random.default_rng(2), N, 150):
+        _, r_r, *_ = ref.step(a)
+        _, r_v, *_, info = vec.step(a)
+        _, r_p, *_ = plain.step(a)
+        np.testing.assert_allclose(r_v, r_r, rtol=0, atol=1e-9)
+        penalised += int((r_v < r_p - 1e-12).sum())
+        assert not (r_v > r_p + 1e-12).any()  # a penalty never pays
+    assert penalised > 0
