@@ -52,8 +52,7 @@ def road_grade_observer_step(z, v_prev, v_new, u, gain_d, dt, model: ACCModel):
     d_hat = z_new + gain_d * v_new
     if isinstance(v_new, np.ndarray):
         moving = v_new > 0.0
-        d_hat = np.where(moving, d_hat, d_hat_prev)
-        return d_hat - gain_d * v_new, d_hat
+        return np.where(moving, z_new, d_hat_prev - gain_d * v_new), np.where(moving, d_hat, d_hat_prev)
     if v_new > 0.0:
         return z_new, d_hat
     return d_hat_prev - gain_d * v_new, d_hat_prev
