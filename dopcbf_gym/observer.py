@@ -66,10 +66,16 @@ def theta_from_disturbance(d_hat: ArrayLike, g: float, theta_max: float) -> Arra
     return math.asin(min(max(-d_hat / g, -lim), lim))
 
 
-def error_bound_step(e_bound: ArrayLike, gain: float, dt: float, omega: float) -> ArrayLike:
-    """Propagate the sampled bound ``|e_{k+1}| <= rho |e_k| + (1 + rho) omega dt / 2``."""
+def error_bound_step(e_bound: ArrayLike, gain: float, dt: float, omega: float, v_new: ArrayLike = 1.0) -> ArrayLike:
+    """Propagate the sampled bound ``|e_{k+1}| <= rho |e_k| + (1 + rho) omega dt / 2``.
+
+    At standstill (``v_new <= 0``) the estimate is held, and so is its error bound.
+    """
     rho = math.exp(-gain * dt)
-    return rho * e_bound + 0.5 * (1.0 + rho) * omega * dt
+    new = rho * e_bound + 0.5 * (1.0 + rho) * omega * dt
+    if isinstance(v_new, np.ndarray) or isinstance(e_bound, np.ndarray):
+        return np.where(np.asarray(v_new) > 0.0, new, e_bound)
+    return new if v_new > 0.0 else e_bound
 
 
 def lyapunov_error_bound(t: ArrayLike, v0: float, alpha_d: float, omega: float, nu: float) -> ArrayLike:
@@ -179,8 +185,7 @@ class RoadGradeObserver:
             raise RuntimeError("observer used before reset()")
         self.z, self.d_hat = road_grade_observer_step(self.z, self.v, v_new, u, self.gain_d, self.dt, self.model)
         self.v = v_new
-        if v_new > 0.0:  # at standstill the estimate (and its error) is held
-            self.error_bound = error_bound_step(self.error_bound, self.gain, self.dt, self.omega)
+        self.error_bound = error_bound_step(self.error_bound, self.gain, self.dt, self.omega, v_new)
         return self.d_hat
 
     @property

@@ -264,7 +264,9 @@ class BatchedACC:
                 self.z, self.v_obs, self.v, f[3], self._gain_d, cfg.dt, self.filter_model
             )
             self.v_obs = self.v
-            self.error_bound = error_bound_step(self.error_bound, self.gains.observer_gain, cfg.dt, self.gains.omega)
+            self.error_bound = error_bound_step(
+                self.error_bound, self.gains.observer_gain, cfg.dt, self.gains.omega, self.v
+            )
             if self.intervention_penalty > 0.0:
                 reward = reward - self.intervention_penalty * np.where(
                     f[4], np.abs(f[1] - np.clip(action, -1.0, 1.0)), 0.0
