@@ -141,25 +141,17 @@ def resolve_target(target: str) -> Callable[[dict[str, Any], Path], dict[str, An
 
 
 def _execute(task: tuple[str, str, dict[str, Any], str]) -> dict[str, Any]:
-    """Run one job in a worker; writes result.json or error.json atomically."""
+    """Run one job in a worker and return its result (the driver writes it).
+
+    The job may write artefacts (models, logs) into its directory; on a multi-node Ray
+    cluster that directory must be on a shared filesystem for the artefacts to be kept.
+    """
     kind, target, params, job_dir = task
     d = Path(job_dir)
+    d.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
-    try:
-        metrics = resolve_target(target)(params, d)
-    except Exception as exc:
-        import traceback
-
-        write_json_atomic(
-            d / "error.json", {"error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc()}
-        )
-        raise
-    result = {"kind": kind, "params": params, "metrics": metrics, "wall_time_s": time.time() - t0}
-    write_json_atomic(d / "result.json", result)
-    err = d / "error.json"
-    if err.exists():
-        err.unlink()
-    return result
+    metrics = resolve_target(target)(params, d)
+    return {"kind": kind, "params": params, "metrics": metrics, "wall_time_s": time.time() - t0}
 
 
 def job_status(job_dir: Path) -> str:
@@ -197,12 +189,14 @@ def run_sweep(
     failures: list[dict[str, str]] = []
 
     def on_result(o: JobOutcome) -> None:
-        if not o.ok:
-            job = todo[o.index]
+        job = todo[o.index]
+        d = out / "jobs" / job.id
+        if o.ok:
+            write_json_atomic(d / "result.json", o.value)
+            (d / "error.json").unlink(missing_ok=True)
+        else:
             failures.append({"job": job.id, "label": job.label, "error": (o.error or "").splitlines()[0]})
-            d = out / "jobs" / job.id
-            if not (d / "error.json").exists():  # e.g. the worker died before writing it
-                write_json_atomic(d / "error.json", {"error": o.error})
+            write_json_atomic(d / "error.json", {"error": o.error})
         if bar is not None:
             bar.update(1)
 
