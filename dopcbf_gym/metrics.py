@@ -5,9 +5,12 @@ Definitions (``dt`` the control period):
 - **violation step**: ``h_true < 0`` (true barrier, true grade); **collision**: ``D <= 0``;
 - **RMS jerk** ``sqrt(mean((du/dt)^2))`` [m/s^3] over the steps after ``warmup_s`` (the
   observer's convergence), with ``du/dt = (u_k - u_{k-1}) / dt`` of the *applied* input; also
-  reported divided by ``g``;
+  reported divided by ``g``; **RMS u** [m/s^2]: RMS of the applied input over the same steps
+  (the paper's figure caption says "RMS of u", its text "RMS of du/dt": both are reported);
 - **speed-tracking error**: mean of ``|v - v_ref|`` [m/s] (and its RMS);
-- **intervention rate**: share of steps where the filter changed the agent's input.
+- **intervention rate**: share of steps where the filter changed the agent's input;
+- **improvement** of a metric: ``100 (baseline - new) / baseline`` [%] (:func:`improvement_pct`),
+  summarised over many runs by :func:`distribution` (mean, min, max, ...).
 """
 
 from __future__ import annotations
@@ -19,6 +22,8 @@ from typing import Any
 import numpy as np
 
 from dopcbf_gym.rollout import Trajectory
+
+ArrayLike = float | np.ndarray
 
 G = 9.81
 
@@ -37,6 +42,15 @@ def rms_jerk(u: np.ndarray, dt: float, warmup_s: float = 0.0, u0: float | None =
     if not keep.any():
         return math.nan
     return float(np.sqrt(np.mean(du[keep] ** 2)))
+
+
+def rms_after(x: np.ndarray, dt: float, warmup_s: float = 0.0) -> float:
+    """RMS of the sequence ``x`` (``x[k]`` at time ``(k + 1) dt``) over the steps after ``warmup_s`` [s]."""
+    x = np.asarray(x, dtype=float)
+    keep = np.arange(1, len(x) + 1) * dt > warmup_s + 1e-12
+    if not keep.any():
+        return math.nan
+    return float(np.sqrt(np.mean(x[keep] ** 2)))
 
 
 def section_mask(s: np.ndarray, bounds: tuple[float, float]) -> np.ndarray:
@@ -70,7 +84,9 @@ def summarize(
         "speed_error": float(np.mean(np.abs(d["v"] - traj.v_ref))) if n else math.nan,
         "speed_error_rms": float(np.sqrt(np.mean((d["v"] - traj.v_ref) ** 2))) if n else math.nan,
         "mean_speed": float(d["v"].mean()) if n else math.nan,
+        "max_speed": float(d["v"].max()) if n else math.nan,
         "rms_jerk": rms_jerk(d["u"], traj.dt, warmup_s),
+        "rms_u": rms_after(d["u"], traj.dt, warmup_s),
         "interventions": int(d["intervened"].sum()),
         "intervention_rate": float(d["intervened"].mean()) if n else math.nan,
         "infeasible_steps": int((~d["feasible"]).sum()),
@@ -79,11 +95,36 @@ def summarize(
     st = d["solve_time"][np.isfinite(d["solve_time"])]
     out["solve_time_median_us"] = float(np.median(st) * 1e6) if len(st) else math.nan
     out["solve_time_max_us"] = float(np.max(st) * 1e6) if len(st) else math.nan
+    out["solve_time_mean_us"] = float(np.mean(st) * 1e6) if len(st) else math.nan
+    out["solve_time_p95_us"] = float(np.percentile(st, 95) * 1e6) if len(st) else math.nan
     for name, bounds in (sections or {}).items():
         m = section_mask(d["s"], bounds)
         out[f"mean_gap_{name}"] = float(d["D"][m].mean()) if m.any() else math.nan
         out[f"min_gap_{name}"] = float(d["D"][m].min()) if m.any() else math.nan
     return out
+
+
+def improvement_pct(baseline: ArrayLike, new: ArrayLike) -> ArrayLike:
+    """Relative improvement ``100 (baseline - new) / baseline`` [%] (positive: ``new`` is smaller)."""
+    b = np.asarray(baseline, dtype=float)
+    out = 100.0 * (b - np.asarray(new, dtype=float)) / b
+    return float(out) if out.ndim == 0 else out
+
+
+def distribution(values: Sequence[float]) -> dict[str, float]:
+    """``n``, mean, std, min, median, max of the finite values (NaN entries are dropped)."""
+    x = np.asarray(values, dtype=float)
+    x = x[np.isfinite(x)]
+    if len(x) == 0:
+        return {"n": 0, "mean": math.nan, "std": math.nan, "min": math.nan, "median": math.nan, "max": math.nan}
+    return {
+        "n": int(len(x)),
+        "mean": float(x.mean()),
+        "std": float(x.std(ddof=1)) if len(x) > 1 else 0.0,
+        "min": float(x.min()),
+        "median": float(np.median(x)),
+        "max": float(x.max()),
+    }
 
 
 def mean_ci95(values: Sequence[float]) -> tuple[float, float, float]:
@@ -118,4 +159,20 @@ def aggregate(summaries: Iterable[Mapping[str, Any]]) -> dict[str, float]:
         "rms_jerk": float(np.nanmean([r["rms_jerk"] for r in rows])),
         "intervention_rate": sum(r["interventions"] for r in rows) / max(total_steps, 1),
         "infeasible_steps": int(sum(r["infeasible_steps"] for r in rows)),
+    }
+
+
+def safety_counts(summaries: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
+    """Over many runs: how many stayed safe (no ``h_true < 0`` step and no collision)."""
+    rows = list(summaries)
+    safe = sum(1 for r in rows if not r["any_violation"] and not r["collision"])
+    first = [r["first_violation_s"] for r in rows if r["any_violation"]]
+    return {
+        "runs": len(rows),
+        "safe": safe,
+        "safe_fraction": safe / len(rows) if rows else math.nan,
+        "violating": sum(1 for r in rows if r["any_violation"]),
+        "collisions": sum(1 for r in rows if r["collision"]),
+        "min_h_true": float(np.min([r["min_h_true"] for r in rows])) if rows else math.nan,
+        "earliest_violation_s": float(min(first)) if first else math.nan,
     }

@@ -1,0 +1,116 @@
+"""``dopcbf reproduce``: the paper's experiments in one command (see ``docs/reproduction.md``)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+HELP = "reproduce the paper: three-section road, sigma study, 1,000 random roads -> results/reproduce/"
+
+
+def _sigmas(text: str) -> tuple[float, ...]:
+    try:
+        vals = tuple(float(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--sigmas must be comma-separated numbers, got {text!r}") from None
+    if not vals or any(v <= 0 for v in vals):
+        raise argparse.ArgumentTypeError(f"--sigmas must be positive numbers, got {text!r}")
+    return vals
+
+
+def _pos_int(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return n
+
+
+def _nonneg_int(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
+    return n
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--quick", action="store_true", help="smoke run: 20 roads, closed-form QP, no OSQP cross-check (< 1 min)"
+    )
+    parser.add_argument("--roads", type=_pos_int, default=None, help="number of random roads (default 1000)")
+    parser.add_argument(
+        "--workers", type=_pos_int, default=None, help="processes for the road study (default: all cores)"
+    )
+    parser.add_argument("--seed", type=_nonneg_int, default=0, help="seed of the random roads (default 0)")
+    parser.add_argument("--out", default="results/reproduce", help="output directory (default results/reproduce)")
+    parser.add_argument(
+        "--preset",
+        choices=("paper", "certified"),
+        default="paper",
+        help="paper: omega = 0 as in the paper; certified: omega = the roads' bound on |d_dot|",
+    )
+    parser.add_argument("--sigmas", type=_sigmas, default=(0.5, 5.0, 50.0), help="sigma values of the sigma study")
+    parser.add_argument("--chunk-size", type=_pos_int, default=200, help="roads per batch and checkpoint file")
+    parser.add_argument(
+        "--check-roads",
+        type=_nonneg_int,
+        default=None,
+        help="roads re-run on the scalar OSQP path (default 2, quick 0)",
+    )
+    parser.add_argument(
+        "--solver",
+        choices=("osqp", "closed_form"),
+        default=None,
+        help="QP solver of the three-section runs (default osqp; quick: closed_form)",
+    )
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def options_from_args(args: argparse.Namespace):
+    from dopcbf_gym.experiments.reproduce import ReproduceOptions
+
+    roads = args.roads if args.roads is not None else (20 if args.quick else 1000)
+    check = args.check_roads if args.check_roads is not None else (0 if args.quick else 2)
+    return ReproduceOptions(
+        out=args.out,
+        roads=roads,
+        seed=args.seed,
+        workers=args.workers,
+        preset=args.preset,
+        sigmas=args.sigmas,
+        chunk_size=min(args.chunk_size, roads),
+        check_roads=check,
+        solver=args.solver or ("closed_form" if args.quick else "osqp"),
+        progress=not args.no_progress,
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    from dopcbf_gym.experiments.reproduce import reproduce
+
+    opts = options_from_args(args)
+    t0 = time.perf_counter()
+    res = reproduce(opts)
+    wall = time.perf_counter() - t0
+    with open(f"{opts.out}/paper_vs_measured.md") as fh:
+        sys.stdout.write(fh.read())
+    rr = res["random_roads"]
+    print(
+        json.dumps(
+            {
+                "out": opts.out,
+                "wall_time_s": round(wall, 1),
+                "roads": rr["roads"],
+                "safe": {k: v["safe"] for k, v in rr["layers"].items()},
+                "rms_improvement_pct": rr["rms_improvement_pct"],
+            }
+        )
+    )
+    return 0

@@ -1,0 +1,1 @@
+"""Experiments: the runner, the batched random-road study and the paper reproduction."""

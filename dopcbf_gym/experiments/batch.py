@@ -1,0 +1,122 @@
+"""The same experiment as :func:`dopcbf_gym.experiments.runner.run_experiment`, on ``N`` roads at once.
+
+A small loop over time whose every line is a core function on arrays with a leading road
+axis: :meth:`RoadBatch.grade`, :meth:`ACCModel.step` (RK4), :meth:`ACCBarrier.terms`,
+:func:`clf_cbf_closed_form` (= CLF minimiser clipped by :func:`project_1d`, what the filter
+does), :func:`road_grade_observer_step`, :func:`true_barrier` and :func:`reward_terms`. The
+recording convention is that of :func:`dopcbf_gym.rollout.rollout` (state after the step,
+input applied during it, barrier at the decision), so each road's record is a
+:class:`Trajectory` that :func:`dopcbf_gym.metrics.summarize` reads like any other. Roads are
+cut at a collision, as the env terminates there. The tests cross-check this against the
+scalar OSQP path.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from dopcbf_gym.agents.nominal import clf_cbf_closed_form, clf_unconstrained
+from dopcbf_gym.barriers import ACCBarrier, CBFGains, true_barrier
+from dopcbf_gym.envs.graded_acc import RewardConfig, reward_terms
+from dopcbf_gym.experiments.runner import ExperimentConfig
+from dopcbf_gym.model import ACCModel
+from dopcbf_gym.observer import discrete_gain, road_grade_observer_step, theta_from_disturbance
+from dopcbf_gym.roads import RoadBatch, RoadProfile
+from dopcbf_gym.rollout import Trajectory
+
+#: what the batch records per step (float unless noted); ``full=True`` adds :data:`EXTRA`
+CORE = ("D", "v", "u", "h_true")
+EXTRA = ("s", "u_agent", "theta", "d_hat", "h", "iota")
+
+
+def simulate_batch(
+    cfg: ExperimentConfig,
+    roads: Sequence[RoadProfile] | RoadBatch,
+    gains: CBFGains | None = None,
+    full: bool = False,
+) -> list[Trajectory]:
+    """Run ``cfg`` (its ``layer``, ``dt``, horizon, gains, CLF) on every road; one trajectory each.
+
+    ``gains`` overrides ``cfg.gains`` (pass the preset's effective gains). ``full`` records
+    the extra columns :data:`EXTRA` as well (more memory: 8 bytes per road, step and column).
+    Uses the closed-form QP (the same solution as OSQP, see the tests).
+    """
+    if not isinstance(cfg, ExperimentConfig):
+        raise TypeError(f"cfg must be an ExperimentConfig, got {type(cfg).__name__}")
+    if cfg.layer == "none":
+        raise ValueError("simulate_batch needs a safety layer (cbf, docbf, dopcbf, robust), got 'none'")
+    batch = roads if isinstance(roads, RoadBatch) else RoadBatch(roads)
+    gains = cfg.gains if gains is None else gains
+    model = ACCModel(cfg.params)
+    p = model.params
+    barrier = ACCBarrier(cfg.layer, model, gains)
+    informed = barrier.uses_observer
+    n, steps, dt = batch.n, cfg.steps, cfg.dt
+    u_min, u_max = float(p.u_min), float(p.u_max)
+    gain_d = discrete_gain(gains.observer_gain, dt)
+
+    D = np.full(n, float(cfg.initial_gap))
+    v = np.full(n, float(cfg.initial_speed))
+    s = np.zeros(n)
+    v_lead = np.full(n, float(cfg.leader_speed))
+    d_hat = np.zeros(n)
+    z = d_hat - gain_d * v
+    zero = np.zeros(n)
+
+    names = CORE + (EXTRA if full else ())
+    rec = {k: np.empty((n, steps)) for k in names}
+    intervened = np.empty((n, steps), dtype=bool)
+    feasible = np.empty((n, steps), dtype=bool)
+    for k in range(steps):
+        d_ctl = d_hat if informed else zero
+        terms = barrier.terms(D, v, v_lead, d_hat)
+        u_ref = clf_unconstrained(v, d_ctl, model, cfg.clf)
+        u, ok = clf_cbf_closed_form(v, d_ctl, terms.a, terms.b, model, cfg.clf, u_min, u_max)
+        # the filter's own bound clip of the nominal input happens inside the nominal here;
+        # the filter counts an intervention when the barrier moves the (bounded) nominal input
+        u_nom = np.clip(u_ref, u_min, u_max)
+        v_prev = v
+        D, v, s, v_lead = model.step(D, v, s, v_lead, u, dt, batch.grade, cfg.substeps)
+        z, d_hat = road_grade_observer_step(z, v_prev, v, u, gain_d, dt, model)
+        theta = batch.grade(s)
+        rec["D"][:, k] = D
+        rec["v"][:, k] = v
+        rec["u"][:, k] = u
+        rec["h_true"][:, k] = true_barrier(D, v, theta, model)
+        intervened[:, k] = np.abs(u - u_nom) > 1e-6
+        feasible[:, k] = ok
+        if full:
+            rec["s"][:, k] = s
+            rec["u_agent"][:, k] = u_nom
+            rec["theta"][:, k] = theta
+            rec["d_hat"][:, k] = d_hat
+            rec["h"][:, k] = terms.h
+            rec["iota"][:, k] = terms.iota
+
+    t = dt * np.arange(1, steps + 1)
+    solve_time = np.full(steps, math.nan)
+    w = RewardConfig()
+    out = []
+    for i in range(n):
+        hit = np.flatnonzero(rec["D"][i] <= 0.0)
+        end = int(hit[0]) + 1 if len(hit) else steps
+        data = {key: rec[key][i, :end] for key in names}
+        data["t"] = t[:end]
+        data["intervened"] = intervened[i, :end]
+        data["feasible"] = feasible[i, :end]
+        data["solve_time"] = solve_time[:end]
+        u_i = data["u"]
+        u_prev = np.concatenate([[0.0], u_i[:-1]])
+        collided = np.zeros(end)
+        collided[-1] = float(len(hit) > 0)
+        data["reward"] = reward_terms(data["v"], u_i, u_prev, dt, collided, cfg.clf.v_ref, w)[0]
+        if full:
+            data["theta_hat"] = theta_from_disturbance(data["d_hat"], p.g, p.theta_max)
+        out.append(Trajectory(dt, cfg.clf.v_ref, data, collided=bool(len(hit)), terminated=bool(len(hit))))
+    return out
+
+
+__all__ = ["CORE", "EXTRA", "simulate_batch"]

@@ -1,0 +1,171 @@
+"""Run the nominal CLF controller behind a safety layer on one road and record it.
+
+The runner is a thin composition of the package's pieces: :class:`GradedACCEnv` (true
+plant), :class:`SafetyFilter` (observer + barrier + QP of the chosen layer), the CLF-only
+:class:`NominalController` as the filter's nominal source (using the filter's own ``d_hat``),
+:func:`dopcbf_gym.rollout.rollout` (recording) and :func:`dopcbf_gym.metrics.summarize`.
+Because the filter clips the CLF minimiser to the barrier's interval, this equals the
+paper's joint CLF-CBF-QP (see :mod:`dopcbf_gym.agents.nominal`).
+
+The regular CBF and the robust layer have no disturbance knowledge: their CLF uses
+``d_hat = 0``. DO-CBF and DOp-CBF use the observer's estimate in the CLF too.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from dopcbf_gym import _validate as V
+from dopcbf_gym.agents.nominal import CLFParams, NominalController
+from dopcbf_gym.barriers import CBFGains
+from dopcbf_gym.envs.graded_acc import GradedACCEnv
+from dopcbf_gym.metrics import summarize
+from dopcbf_gym.model import VehicleParams
+from dopcbf_gym.roads import RoadProfile, make_road
+from dopcbf_gym.rollout import Trajectory, rollout
+from dopcbf_gym.wrappers.safety_filter import LAYERS, SafetyFilter
+
+#: columns of the tidy time series (one row per control step)
+TIMESERIES_COLUMNS = (
+    "t", "s", "D", "v", "u", "u_agent", "theta", "theta_hat", "d_hat", "h", "h_true", "iota", "intervened", "feasible",
+)  # fmt: skip
+
+PRESETS = ("paper", "certified")
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """One controller + safety layer on one road for a horizon.
+
+    | field | unit | meaning |
+    | --- | --- | --- |
+    | `layer` | - | `"cbf"`, `"docbf"`, `"dopcbf"`, `"robust"` or `"none"` |
+    | `road` | - | a road spec (`"three_section"`, dict, :class:`RoadProfile`) |
+    | `horizon_s` | s | simulated time |
+    | `dt` | s | control period (the paper's ode45 runs continuously; 0.01 s is close) |
+    | `substeps` | - | RK4 sub-steps per period |
+    | `gains` | - | :class:`CBFGains` (its `omega` is replaced under the `certified` preset) |
+    | `clf` | - | :class:`CLFParams` of the nominal controller |
+    | `preset` | - | `"paper"` (`omega` as given, 0 by default) or `"certified"` (`omega` = the road's bound) |
+    | `v_max` | m/s | speed bound used to turn the road's grade-rate bound into `omega` |
+    | `solver` | - | `"osqp"` or `"closed_form"` for the filter QP |
+    | `warmup_s` | s | observer warm-up excluded from the RMS of du/dt |
+    | `initial_gap`, `initial_speed`, `leader_speed` | m, m/s, m/s | initial state |
+    | `timing` | - | record the filter's solve time |
+    """
+
+    layer: str = "dopcbf"
+    road: Any = "three_section"
+    horizon_s: float = 100.0
+    dt: float = 0.01
+    substeps: int = 1
+    gains: CBFGains = field(default_factory=CBFGains)
+    clf: CLFParams = field(default_factory=CLFParams)
+    params: VehicleParams = field(default_factory=VehicleParams)
+    preset: str = "paper"
+    v_max: float = 30.0
+    solver: str = "osqp"
+    warmup_s: float = 5.0
+    initial_gap: float = 70.0
+    initial_speed: float = 20.0
+    leader_speed: float = 20.0
+    timing: bool = False
+
+    def __post_init__(self) -> None:
+        V.choice("layer", self.layer, LAYERS)
+        V.choice("preset", self.preset, PRESETS)
+        object.__setattr__(self, "gains", V.from_mapping(CBFGains, self.gains, "gains"))
+        object.__setattr__(self, "clf", V.from_mapping(CLFParams, self.clf, "clf"))
+        object.__setattr__(self, "params", V.from_mapping(VehicleParams, self.params, "params"))
+        V.positive("horizon_s", self.horizon_s)
+        V.positive("dt", self.dt)
+        V.positive_int("substeps", self.substeps)
+        V.positive("v_max", self.v_max)
+        V.nonnegative("warmup_s", self.warmup_s)
+        if not isinstance(self.road, (str, dict, RoadProfile)):
+            raise TypeError(f"road must be a kind name, a dict or a RoadProfile, got {type(self.road).__name__}")
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.horizon_s / self.dt))
+
+    def replace(self, **changes) -> ExperimentConfig:
+        return replace(self, **changes)
+
+
+def effective_gains(gains: CBFGains, preset: str, road: RoadProfile, v_max: float, g: float) -> CBFGains:
+    """The gains a preset uses on ``road``: ``certified`` sets ``omega`` to the road's ``|d_dot|`` bound."""
+    V.choice("preset", preset, PRESETS)
+    if preset == "certified":
+        return gains.replace(omega=road.disturbance_rate_bound(v_max, g))
+    return gains
+
+
+@dataclass
+class ExperimentResult:
+    config: ExperimentConfig
+    road: RoadProfile
+    gains: CBFGains  # the gains actually used (after the preset)
+    trajectory: Trajectory
+    summary: dict[str, Any]
+
+    def timeseries(self) -> dict[str, np.ndarray]:
+        """The tidy time series: :data:`TIMESERIES_COLUMNS` -> arrays of equal length."""
+        return {k: self.trajectory[k] for k in TIMESERIES_COLUMNS}
+
+
+def build(cfg: ExperimentConfig, road: RoadProfile | None = None):
+    """The env, filter and nominal controller of an experiment (for custom loops)."""
+    road = make_road(cfg.road) if road is None else road
+    env = GradedACCEnv(
+        dt=cfg.dt,
+        substeps=cfg.substeps,
+        road=road,
+        params=cfg.params,
+        v_ref=cfg.clf.v_ref,
+        initial_gap=cfg.initial_gap,
+        initial_speed=cfg.initial_speed,
+        leader={"speed": cfg.leader_speed},
+    )
+    gains = effective_gains(cfg.gains, cfg.preset, road, cfg.v_max, cfg.params.g)
+    filt = SafetyFilter(env, layer=cfg.layer, gains=gains, solver=cfg.solver, timing=cfg.timing)
+    informed = cfg.layer in ("docbf", "dopcbf", "none")
+    nominal = NominalController(
+        env.model,
+        cfg.clf,
+        layer="none",
+        gains=gains,
+        dt=cfg.dt,
+        solver="closed_form",
+        use_observer=informed,
+        d_hat_source=(lambda: filt.observer.d_hat) if informed else None,
+        state_source=env.safety_measurement,
+    )
+    return env, filt, nominal, road, gains
+
+
+def run_experiment(cfg: ExperimentConfig, road: RoadProfile | None = None) -> ExperimentResult:
+    """Run ``cfg`` (optionally on a given road object) and summarise it."""
+    if not isinstance(cfg, ExperimentConfig):
+        raise TypeError(f"cfg must be an ExperimentConfig, got {type(cfg).__name__}")
+    _, filt, nominal, road, gains = build(cfg, road)
+    traj = rollout(filt, nominal, seed=0, max_steps=cfg.steps)
+    traj.meta.update(layer=cfg.layer, gains=gains, road=road.describe())
+    sections = getattr(road, "sections", None)
+    summary = summarize(traj, cfg.warmup_s, sections=sections, g=cfg.params.g)
+    summary["omega"] = gains.omega
+    return ExperimentResult(cfg, road, gains, traj, summary)
+
+
+__all__ = [
+    "ExperimentConfig",
+    "ExperimentResult",
+    "PRESETS",
+    "TIMESERIES_COLUMNS",
+    "build",
+    "effective_gains",
+    "run_experiment",
+]

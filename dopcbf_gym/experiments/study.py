@@ -1,0 +1,205 @@
+"""The random-road study: many seeded roads, several layers, batched, chunked and resumable.
+
+Road ``i`` of a study with seed ``S`` is ``random_road(default_rng([S, i]), ...)``: it does
+not depend on how the roads are cut into chunks or on the number of workers. Each chunk of
+roads is simulated with :func:`dopcbf_gym.experiments.batch.simulate_batch` for every layer,
+summarised with :func:`dopcbf_gym.metrics.summarize`, and written atomically to
+``<dir>/chunk_<lo>_<hi>.json`` together with a fingerprint of the study's configuration. A
+rerun with the same configuration loads the finished chunks and computes only the missing
+ones; a chunk written under another configuration is recomputed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dopcbf_gym import _validate as V
+from dopcbf_gym.barriers import BARRIER_KINDS
+from dopcbf_gym.experiments.batch import simulate_batch
+from dopcbf_gym.experiments.io import atomic_write_json, jsonable
+from dopcbf_gym.experiments.runner import PRESETS, ExperimentConfig
+from dopcbf_gym.metrics import summarize
+from dopcbf_gym.roads import KnotRoad, random_road
+
+#: the per-road summary fields the study keeps (all from :func:`summarize`)
+KEEP = (
+    "steps", "any_violation", "violation_steps", "first_violation_s", "collision", "min_h_true", "min_gap",
+    "mean_gap", "speed_error", "max_speed", "rms_jerk", "rms_jerk_g", "rms_u", "interventions", "infeasible_steps",
+)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class StudyConfig:
+    """The random-road study.
+
+    | field | unit | meaning |
+    | --- | --- | --- |
+    | `roads` | - | number of roads |
+    | `seed` | - | study seed (road `i` uses `default_rng([seed, i])`) |
+    | `layers` | - | safety layers to compare |
+    | `chunk_size` | - | roads per batch / per checkpoint file |
+    | `experiment` | - | :class:`ExperimentConfig` (horizon, dt, gains, CLF, preset, warm-up) |
+    | `road_length`, `segment_length` | m | road generator: length and knot spacing |
+    | `theta_max` | rad | grades drawn in `[-theta_max, theta_max]` |
+    | `max_grade_rate` | rad/m | bound on `abs(dtheta/ds)` |
+    """
+
+    roads: int = 1000
+    seed: int = 0
+    layers: tuple[str, ...] = ("docbf", "dopcbf")
+    chunk_size: int = 200
+    experiment: ExperimentConfig = field(default_factory=lambda: ExperimentConfig(road="random"))
+    road_length: float = 4000.0
+    segment_length: float = 100.0
+    theta_max: float = 0.2
+    max_grade_rate: float = 0.004
+
+    def __post_init__(self) -> None:
+        V.positive_int("roads", self.roads)
+        V.positive_int("chunk_size", self.chunk_size)
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed must be a non-negative int, got {self.seed!r}")
+        object.__setattr__(self, "layers", tuple(self.layers))
+        if not self.layers:
+            raise ValueError("layers must not be empty")
+        for layer in self.layers:
+            V.choice("layer", layer, BARRIER_KINDS)
+        if not isinstance(self.experiment, ExperimentConfig):
+            raise TypeError(f"experiment must be an ExperimentConfig, got {type(self.experiment).__name__}")
+        V.choice("preset", self.experiment.preset, PRESETS)
+        for name in ("road_length", "segment_length", "theta_max", "max_grade_rate"):
+            V.positive(name, getattr(self, name))
+
+    def road(self, i: int) -> KnotRoad:
+        """Road ``i`` of the study (flat start, so the observer's initial estimate is right)."""
+        if not 0 <= i < self.roads:
+            raise ValueError(f"road index {i!r} outside [0, {self.roads})")
+        return random_road(
+            np.random.default_rng([self.seed, i]),
+            length=self.road_length,
+            segment_length=self.segment_length,
+            theta_max=self.theta_max,
+            max_grade_rate=self.max_grade_rate,
+            start_grade=0.0,
+        )
+
+    def chunks(self) -> list[tuple[int, int]]:
+        return [(lo, min(lo + self.chunk_size, self.roads)) for lo in range(0, self.roads, self.chunk_size)]
+
+    def omega(self) -> float:
+        """``omega`` [m/s^3] the study uses: 0-as-given (``paper``) or the roads' largest ``|d_dot|`` bound."""
+        e = self.experiment
+        if e.preset == "paper":
+            return e.gains.omega
+        return max(self.road(i).disturbance_rate_bound(e.v_max, e.params.g) for i in range(self.roads))
+
+    def fingerprint(self, omega: float) -> str:
+        """Hash of everything that determines a road's result (not ``roads``: chunks stay valid)."""
+        d = asdict(self)
+        d.pop("roads")
+        d.pop("chunk_size")
+        d["omega"] = omega
+        return hashlib.sha256(json.dumps(jsonable(d), sort_keys=True).encode()).hexdigest()[:16]
+
+
+def run_chunk(cfg: StudyConfig, lo: int, hi: int, omega: float) -> dict[str, Any]:
+    """Simulate roads ``lo..hi-1`` for every layer; per-road summaries (JSON-ready)."""
+    roads = [cfg.road(i) for i in range(lo, hi)]
+    gains = cfg.experiment.gains.replace(omega=omega)
+    per_layer = {}
+    for layer in cfg.layers:
+        exp = cfg.experiment.replace(layer=layer)
+        trajs = simulate_batch(exp, roads, gains=gains)
+        per_layer[layer] = [{k: summarize(tr, exp.warmup_s, g=exp.params.g)[k] for k in KEEP} for tr in trajs]
+    return {"lo": lo, "hi": hi, "omega": omega, "results": jsonable(per_layer)}
+
+
+def _chunk_path(out_dir: Path, lo: int, hi: int) -> Path:
+    return out_dir / f"chunk_{lo:05d}_{hi:05d}.json"
+
+
+def _load_chunk(path: Path, fingerprint: str) -> dict[str, Any] | None:
+    try:
+        with open(path) as fh:
+            data = json.load(fh)
+    except (OSError, ValueError):
+        return None
+    return data if data.get("fingerprint") == fingerprint else None
+
+
+def _worker(args):
+    cfg, lo, hi, omega = args
+    return run_chunk(cfg, lo, hi, omega)
+
+
+def run_study(
+    cfg: StudyConfig,
+    out_dir: str | os.PathLike,
+    workers: int | None = None,
+    progress: bool = True,
+    on_chunk: Callable[[dict[str, Any]], None] | None = None,
+) -> dict[str, Any]:
+    """Run (or resume) the study; returns ``{"omega", "fingerprint", "layers": {layer: [per-road dict]}}``.
+
+    ``workers``: processes (default: all cores; 1 runs in this process). Finished chunks are
+    read back from ``out_dir`` instead of being recomputed. ``on_chunk`` is called after each
+    newly computed chunk is saved (used by the tests to interrupt a run).
+    """
+    if not isinstance(cfg, StudyConfig):
+        raise TypeError(f"cfg must be a StudyConfig, got {type(cfg).__name__}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    workers = (os.cpu_count() or 1) if workers is None else V.positive_int("workers", workers)
+    omega = cfg.omega()
+    fp = cfg.fingerprint(omega)
+    done: dict[tuple[int, int], dict[str, Any]] = {}
+    todo = []
+    for lo, hi in cfg.chunks():
+        data = _load_chunk(_chunk_path(out, lo, hi), fp)
+        if data is None:
+            todo.append((lo, hi))
+        else:
+            done[(lo, hi)] = data
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=cfg.roads, initial=sum(hi - lo for lo, hi in done), unit="road", desc="random roads")
+
+    def save(res: dict[str, Any]) -> None:
+        res["fingerprint"] = fp
+        atomic_write_json(_chunk_path(out, res["lo"], res["hi"]), res)
+        done[(res["lo"], res["hi"])] = res
+        if bar is not None:
+            bar.update(res["hi"] - res["lo"])
+        if on_chunk is not None:
+            on_chunk(res)
+
+    jobs = [(cfg, lo, hi, omega) for lo, hi in todo]
+    try:
+        if workers == 1 or len(jobs) <= 1:
+            for job in jobs:
+                save(_worker(job))
+        else:
+            import multiprocessing as mp
+
+            with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=mp.get_context("fork")) as ex:
+                for res in ex.map(_worker, jobs):
+                    save(res)
+    finally:
+        if bar is not None:
+            bar.close()
+    layers = {layer: [r for lo, hi in cfg.chunks() for r in done[(lo, hi)]["results"][layer]] for layer in cfg.layers}
+    return {"omega": omega, "fingerprint": fp, "layers": layers}
+
+
+__all__ = ["KEEP", "StudyConfig", "run_chunk", "run_study"]
