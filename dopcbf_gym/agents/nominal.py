@@ -227,6 +227,29 @@ class NominalController:
         self._u_last = 0.0
         self.last: dict = {}
 
+    @classmethod
+    def behind(cls, safety_filter, clf: CLFParams | dict | None = None) -> NominalController:
+        """The CLF-only nominal for a :class:`~dopcbf_gym.wrappers.SafetyFilter`, wired to it.
+
+        Reads the exact measurements of the filtered env and, for the observer layers
+        (``docbf``, ``dopcbf``, ``none``), the filter's ``d_hat``; ``cbf`` and ``robust``
+        get ``d_hat = 0`` (no disturbance knowledge). The pair computes the paper's joint
+        CLF-CBF-QP of the filter's layer.
+        """
+        iface = safety_filter.iface
+        informed = safety_filter.layer in ("docbf", "dopcbf", "none")
+        return cls(
+            safety_filter.filter_model,
+            clf,
+            layer="none",
+            gains=safety_filter.gains,
+            dt=iface.control_period,
+            solver="closed_form",
+            use_observer=informed,
+            d_hat_source=(lambda: safety_filter.observer.d_hat) if informed else None,
+            state_source=iface.safety_measurement,
+        )
+
     def reset(self) -> None:
         self._fresh = True
         self._u_last = 0.0

@@ -100,6 +100,15 @@ def table_rows(res: Mapping[str, Any]) -> list[dict[str, str]]:
             f"DOp-CBF {_f(dop.get('rms_u'), '{:.3f}', 'm/s^2')}",
         },
     ]
+    for c in res.get("dt_check", []):
+        rows.append(
+            {
+                "quantity": f"Discretisation check: three-section RMS du/dt improvement at dt = {c['dt_s']:g} s",
+                "paper": "(ode45)",
+                "measured": _f(c["rms_improvement_pct"], "{:.2f}", "%"),
+                "note": f"DO-CBF {_f(c['rms_jerk_docbf'], '{:.4f}')}, DOp-CBF {_f(c['rms_jerk_dopcbf'], '{:.4f}')} m/s^3",
+            }
+        )
     st = res.get("random_roads")
     if st:
         n = st["roads"]
@@ -112,7 +121,8 @@ def table_rows(res: Mapping[str, Any]) -> list[dict[str, str]]:
                     "quantity": f"Random roads: share of runs with h_true >= 0 throughout, {name}",
                     "paper": f"all ({PAPER['roads']} roads)",
                     "measured": f"{a['safe']}/{n} = {_f(100 * a['safe_fraction'], '{:.1f}')} %",
-                    "note": f"collisions {a['collisions']}, worst min h_true {_f(a['min_h_true'], '{:.2f}', 'm')}",
+                    "note": f"collisions {a['collisions']}, worst min h_true {_f(a['min_h_true'], '{:.2f}', 'm')}, "
+                    f"top speed {_f(a.get('max_speed', {}).get('max'), '{:.2f}', 'm/s')}",
                 }
             )
         imp = st["rms_improvement_pct"]

@@ -130,6 +130,15 @@ def reproduce(opts: ReproduceOptions) -> dict[str, Any]:
         sigma_series.append((sigma, r.timeseries()))
         sigma_rows.append({"sigma": sigma, **r.summary})
         rows.append(_summary_row(f"dopcbf_sigma_{sigma:g}", r.summary))
+    # discretisation check: the comfort comparison at half and double the control period
+    dt_check = []
+    for dt in (opts.dt / 2, opts.dt * 2):
+        rms = {
+            layer: run_experiment(opts.experiment(layer, dt=dt, solver="closed_form"), road=road).summary["rms_jerk"]
+            for layer in ("docbf", "dopcbf")
+        }
+        dt_check.append({"dt_s": dt, **{f"rms_jerk_{k}": v for k, v in rms.items()},
+                         "rms_improvement_pct": improvement_pct(rms["docbf"], rms["dopcbf"])})  # fmt: skip
     timing["three_section_and_sigma"] = time.perf_counter() - t0
     ts_runs = [*series.items(), *((f"dopcbf_sigma_{s:g}", ts) for s, ts in sigma_series)]
 
@@ -217,6 +226,7 @@ def reproduce(opts: ReproduceOptions) -> dict[str, Any]:
         "three_section_rms_improvement_pct": improvement_pct(runs["docbf"]["rms_jerk"], runs["dopcbf"]["rms_jerk"]),
         "three_section_rms_u_improvement_pct": improvement_pct(runs["docbf"]["rms_u"], runs["dopcbf"]["rms_u"]),
         "sigma_study": sigma_rows,
+        "dt_check": dt_check,
         "random_roads": {
             "roads": scfg.roads,
             "fingerprint": study["fingerprint"],
@@ -225,6 +235,7 @@ def reproduce(opts: ReproduceOptions) -> dict[str, Any]:
                     **safety_counts(study["layers"][layer]),
                     "rms_jerk": distribution([r["rms_jerk"] for r in study["layers"][layer]]),
                     "mean_gap": distribution([r["mean_gap"] for r in study["layers"][layer]]),
+                    "max_speed": distribution([r["max_speed"] for r in study["layers"][layer]]),
                 }
                 for layer in scfg.layers
             },

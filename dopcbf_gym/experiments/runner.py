@@ -132,18 +132,7 @@ def build(cfg: ExperimentConfig, road: RoadProfile | None = None):
     )
     gains = effective_gains(cfg.gains, cfg.preset, road, cfg.v_max, cfg.params.g)
     filt = SafetyFilter(env, layer=cfg.layer, gains=gains, solver=cfg.solver, timing=cfg.timing)
-    informed = cfg.layer in ("docbf", "dopcbf", "none")
-    nominal = NominalController(
-        env.model,
-        cfg.clf,
-        layer="none",
-        gains=gains,
-        dt=cfg.dt,
-        solver="closed_form",
-        use_observer=informed,
-        d_hat_source=(lambda: filt.observer.d_hat) if informed else None,
-        state_source=env.safety_measurement,
-    )
+    nominal = NominalController.behind(filt, cfg.clf)
     return env, filt, nominal, road, gains
 
 
