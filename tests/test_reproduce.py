@@ -149,3 +149,11 @@ def test_quick_reproduce_writes_every_output(tmp_path):
     assert f"{res['three_section']['cbf']['first_violation_s']:.2f} s" in md
     assert md.count("\n| ") >= 15
     assert len(res["sigma_study"]) >= 3
+
+
+def test_applied_input_lies_in_the_recomputed_search_space(three_section):
+    for layer, r in three_section[1].items():
+        ts = r.timeseries()
+        assert np.all(ts["u"] <= ts["u_upper"] + 1e-9), layer
+        # the constraint is active while following: the applied input is on the bound most of the time
+        assert np.mean(np.isclose(ts["u"], ts["u_upper"], atol=1e-9)) > 0.5, layer

@@ -32,7 +32,7 @@ def _save(fig, path: str | os.PathLike) -> Path:
 def three_section_figure(series: Mapping[str, Mapping[str, np.ndarray]], path) -> Path:
     """h(t) with the road grade and its estimate, gap, speed and applied acceleration per layer."""
     plt = _plt()
-    fig, ax = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
+    fig, ax = plt.subplots(5, 1, figsize=(9, 12), sharex=True)
     for layer, ts in series.items():
         c, lab = COLORS.get(layer), LABELS.get(layer, layer)
         ax[0].plot(ts["t"], ts["h"], color=c, label=f"{lab}: h (its own barrier)")
@@ -61,7 +61,22 @@ def three_section_figure(series: Mapping[str, Mapping[str, np.ndarray]], path) -
     ax[1].set_ylabel("gap D [m]")
     ax[2].set_ylabel("speed v [m/s]")
     ax[3].set_ylabel("applied u [m/s^2]")
-    ax[3].set_xlabel("t [s]")
+    if "docbf" in series and "dopcbf" in series and "u_upper" in series["docbf"]:
+        t = series["docbf"]["t"]
+        up_do, up_dop = series["docbf"]["u_upper"], series["dopcbf"]["u_upper"]
+        lo = min(float(np.nanmin(up_do)), float(np.nanmin(up_dop))) - 0.5
+        both = np.minimum(up_do, up_dop)
+        ax[4].fill_between(t, lo, both, color=COLORS["docbf"], alpha=0.35, label="admissible for both")
+        ax[4].fill_between(t, both, up_dop, where=up_dop > up_do, color=COLORS["dopcbf"], alpha=0.5,
+                           label="extra for DOp-CBF")  # fmt: skip
+        ax[4].fill_between(t, both, up_do, where=up_do > up_dop, color="tab:purple", alpha=0.5,
+                           label="extra for DO-CBF")  # fmt: skip
+        ax[4].plot(t, up_do, color=COLORS["docbf"], lw=0.8)
+        ax[4].plot(t, up_dop, color=COLORS["dopcbf"], lw=0.8)
+        ax[4].set_ylim(lo, max(float(np.nanmax(up_do)), float(np.nanmax(up_dop))) + 0.3)
+        ax[4].set_ylabel("search space\nu <= u_upper [m/s^2]")
+        ax[4].legend(fontsize=7, loc="lower right")
+    ax[4].set_xlabel("t [s]")
     ax[1].legend(fontsize=7)
     ax[0].set_title("Three-section road (flat, decline, incline): CLF nominal + safety layer")
     fig.tight_layout()

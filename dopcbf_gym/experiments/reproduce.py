@@ -180,21 +180,22 @@ def reproduce(opts: ReproduceOptions) -> dict[str, Any]:
         cross = {"roads": k, "layers": list(scfg.layers), "max_abs_du": du, "max_abs_drms": drms}
     timing["cross_check"] = time.perf_counter() - t0
 
-    g = opts.experiment().params.g
+    e = opts.experiment()
+    pm = e.params
     params = {
         "preset": opts.preset,
-        "mass_kg": opts.experiment().params.mass,
-        "g_mps2": g,
-        "drag_Ns2pm2": opts.experiment().params.drag,
-        "mu": opts.experiment().params.mu,
-        "reaction_time_s": opts.experiment().params.reaction_time,
-        "u_min_mps2": opts.experiment().params.u_min,
-        "u_max_mps2": opts.experiment().params.u_max,
-        "theta_max_rad": opts.experiment().params.theta_max,
-        "v_lead_mps": opts.experiment().leader_speed,
+        "mass_kg": pm.mass,
+        "g_mps2": pm.g,
+        "drag_Ns2pm2": pm.drag,
+        "mu": pm.mu,
+        "reaction_time_s": pm.reaction_time,
+        "u_min_mps2": pm.u_min,
+        "u_max_mps2": pm.u_max,
+        "theta_max_rad": pm.theta_max,
+        "v_lead_mps": e.leader_speed,
         "v_ref_mps": opts.clf.v_ref,
-        "D0_m": opts.experiment().initial_gap,
-        "v0_mps": opts.experiment().initial_speed,
+        "D0_m": e.initial_gap,
+        "v0_mps": e.initial_speed,
         "clf_gamma_1ps": opts.clf.gamma,
         "clf_slack_weight_p": opts.clf.p,
         "alpha_1ps": opts.gains.alpha,
@@ -204,10 +205,11 @@ def reproduce(opts: ReproduceOptions) -> dict[str, Any]:
         "observer_gain_l_1ps": opts.gains.observer_gain,
         "omega_three_section_mps3": runs["dopcbf"]["omega"],
         "omega_random_roads_mps3": study["omega"],
-        "v_max_for_omega_mps": opts.experiment().v_max,
+        "v_max_for_omega_mps": e.v_max,
         "three_section_qp_solver": opts.solver,
+        "workers": opts.workers or "all cores",
         "dt_s": opts.dt,
-        "rk4_substeps": opts.experiment().substeps,
+        "rk4_substeps": e.substeps,
         "horizon_s": opts.horizon_s,
         "warmup_s": opts.warmup_s,
         "sigma_study": ", ".join(f"{s:g}" for s in opts.sigmas),
@@ -251,7 +253,7 @@ def reproduce(opts: ReproduceOptions) -> dict[str, Any]:
     plots.sigma_figure(sigma_series, out / "sigma.png")
     plots.random_roads_figure(imp, {"docbf": rms_do, "dopcbf": rms_dop}, out / "random_roads.png")
     atomic_write_csv(out / "runs.csv", rows)
-    atomic_write_timeseries_csv(out / "timeseries.csv", ts_runs, TIMESERIES_COLUMNS)
+    atomic_write_timeseries_csv(out / "timeseries.csv", ts_runs, (*TIMESERIES_COLUMNS, "u_upper"))
     atomic_write_csv(out / "random_roads.csv", road_rows)
     timing["files"] = time.perf_counter() - t0
     timing["total"] = time.perf_counter() - t_all

@@ -20,10 +20,10 @@ import numpy as np
 
 from dopcbf_gym import _validate as V
 from dopcbf_gym.agents.nominal import CLFParams, NominalController
-from dopcbf_gym.barriers import CBFGains
+from dopcbf_gym.barriers import ACCBarrier, CBFGains
 from dopcbf_gym.envs.graded_acc import GradedACCEnv
 from dopcbf_gym.metrics import summarize
-from dopcbf_gym.model import VehicleParams
+from dopcbf_gym.model import ACCModel, VehicleParams
 from dopcbf_gym.roads import RoadProfile, make_road
 from dopcbf_gym.rollout import Trajectory, rollout
 from dopcbf_gym.wrappers.safety_filter import LAYERS, SafetyFilter
@@ -113,8 +113,29 @@ class ExperimentResult:
     summary: dict[str, Any]
 
     def timeseries(self) -> dict[str, np.ndarray]:
-        """The tidy time series: :data:`TIMESERIES_COLUMNS` -> arrays of equal length."""
-        return {k: self.trajectory[k] for k in TIMESERIES_COLUMNS}
+        """The tidy time series: :data:`TIMESERIES_COLUMNS` (+ ``u_upper``) -> arrays of equal length."""
+        out = {k: self.trajectory[k] for k in TIMESERIES_COLUMNS}
+        out["u_upper"] = self.admissible_upper()
+        return out
+
+    def admissible_upper(self) -> np.ndarray:
+        """Largest input [m/s^2] the layer's constraint allowed at each decision (the QP's search space
+        is ``[u_min, u_upper]``; the paper's Fig. 2 "search space"). NaN for layer ``none``.
+
+        Recomputed with :meth:`ACCBarrier.terms` from the state and estimate at each decision
+        (the previous step's recorded values; the initial state for the first).
+        """
+        cfg, tr = self.config, self.trajectory
+        if cfg.layer == "none":
+            return np.full(len(tr), np.nan)
+        p = cfg.params
+        prev = lambda key, x0: np.concatenate([[x0], tr[key][:-1]])  # noqa: E731
+        D, v, vl = prev("D", cfg.initial_gap), prev("v", cfg.initial_speed), prev("v_lead", cfg.leader_speed)
+        d_hat = prev("d_hat", 0.0)
+        t = ACCBarrier(cfg.layer, ACCModel(p), self.gains).terms(D, v, vl, d_hat)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            bound = np.where(t.a < 0.0, t.b / t.a, np.inf)
+        return np.minimum(bound, p.u_max)
 
 
 def build(cfg: ExperimentConfig, road: RoadProfile | None = None):
