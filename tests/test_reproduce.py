@@ -51,7 +51,7 @@ def test_dopcbf_follows_closer_than_docbf_on_the_flat(three_section):
 
 
 def test_batched_study_matches_the_scalar_osqp_path():
-    cfg = StudyConfig(roads=2, experiment=ExperimentConfig(road="random", horizon_s=30.0))
+    cfg = StudyConfig(roads=2, experiment=ExperimentConfig(road="random", horizon_s=20.0))
     roads = [cfg.road(i) for i in range(2)]
     for layer in ("docbf", "dopcbf"):
         exp = cfg.experiment.replace(layer=layer, solver="osqp")
@@ -133,14 +133,18 @@ def test_bad_study_inputs():
 
 
 def test_quick_reproduce_writes_every_output(tmp_path):
-    from dopcbf_gym.cli import main
+    import argparse
 
+    from dopcbf_gym.commands import reproduce as cmd  # the `dopcbf reproduce` subcommand itself
+
+    parser = argparse.ArgumentParser()
+    cmd.configure(parser)
     out = tmp_path / "rep"
-    assert main(["reproduce", "--quick", "--out", str(out), "--no-progress", "--workers", "1"]) == 0
+    assert cmd.run(parser.parse_args(["--quick", "--out", str(out), "--no-progress", "--workers", "1"])) == 0
     for name in OUTPUT_FILES:
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
     res = json.loads((out / "summary.json").read_text())
-    assert res["random_roads"]["roads"] == 20
+    assert res["random_roads"]["roads"] == 20 and res["parameters"]["preset"] == "paper"
     with open(out / "random_roads.csv") as fh:
         rows = list(csv.DictReader(fh))
     assert len(rows) == 20

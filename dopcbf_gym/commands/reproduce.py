@@ -42,7 +42,9 @@ def _nonneg_int(text: str) -> int:
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--quick", action="store_true", help="smoke run: 20 roads, closed-form QP, no OSQP cross-check (< 1 min)"
+        "--quick",
+        action="store_true",
+        help="smoke run: 20 roads, closed-form QP, no OSQP cross-check or dt check (< 1 min)",
     )
     parser.add_argument("--roads", type=_pos_int, default=None, help="number of random roads (default 1000)")
     parser.add_argument(
@@ -88,6 +90,7 @@ def options_from_args(args: argparse.Namespace):
         chunk_size=min(args.chunk_size, roads),
         check_roads=check,
         solver=args.solver or ("closed_form" if args.quick else "osqp"),
+        dt_check=not args.quick,
         progress=not args.no_progress,
     )
 

@@ -68,6 +68,7 @@ class ReproduceOptions:
     gains: CBFGains = field(default_factory=CBFGains)
     clf: CLFParams = field(default_factory=CLFParams)
     solver: str = "osqp"
+    dt_check: bool = True
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -132,7 +133,7 @@ def reproduce(opts: ReproduceOptions) -> dict[str, Any]:
         rows.append(_summary_row(f"dopcbf_sigma_{sigma:g}", r.summary))
     # discretisation check: the comfort comparison at half and double the control period
     dt_check = []
-    for dt in (opts.dt / 2, opts.dt * 2):
+    for dt in (opts.dt / 2, opts.dt * 2) if opts.dt_check else ():
         rms = {
             layer: run_experiment(opts.experiment(layer, dt=dt, solver="closed_form"), road=road).summary["rms_jerk"]
             for layer in ("docbf", "dopcbf")
