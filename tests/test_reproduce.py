@@ -98,6 +98,12 @@ def test_interrupted_study_resumes_without_redoing_chunks(tmp_path):
     resumed = run_study(cfg, tmp_path / "b", workers=1, progress=False, on_chunk=interrupt)
     assert seen == [0, 2, 4]  # the finished chunk was loaded, not recomputed
     assert resumed == full
+    from dopcbf_gym.experiments.reproduce import road_table
+
+    imp = np.zeros(cfg.roads)
+    assert [list(r.items()) for r in road_table(cfg, resumed, imp)] == [
+        list(r.items()) for r in road_table(cfg, full, imp)
+    ]  # same table, same column order
     # other chunking and more workers: the same roads and results
     other = run_study(cfg.__class__(**{**cfg.__dict__, "chunk_size": 3}), tmp_path / "c", workers=2, progress=False)
     assert other["layers"] == full["layers"]

@@ -31,7 +31,7 @@ from dopcbf_gym.experiments.io import (
 )
 from dopcbf_gym.experiments.paper import PAPER, markdown
 from dopcbf_gym.experiments.runner import TIMESERIES_COLUMNS, ExperimentConfig, run_experiment
-from dopcbf_gym.experiments.study import StudyConfig, run_study
+from dopcbf_gym.experiments.study import KEEP, StudyConfig, run_study
 from dopcbf_gym.metrics import distribution, improvement_pct, safety_counts
 from dopcbf_gym.roads import three_section_road
 
@@ -108,6 +108,20 @@ def _summary_row(run: str, summary: dict[str, Any]) -> dict[str, Any]:
     return {"run": run, **summary}
 
 
+def road_table(scfg: StudyConfig, study: dict[str, Any], improvement: np.ndarray) -> list[dict[str, Any]]:
+    """One row per road: every kept metric per layer (fixed column order) and the improvement."""
+    rows = []
+    for i in range(scfg.roads):
+        row: dict[str, Any] = {"road": i}
+        for layer in scfg.layers:
+            rec = study["layers"][layer][i]
+            for k in KEEP:  # fixed order, whether the chunk was computed now or loaded from JSON
+                row[f"{layer}_{k}"] = rec[k]
+        row["rms_improvement_pct"] = improvement[i]
+        rows.append(row)
+    return rows
+
+
 def reproduce(opts: ReproduceOptions) -> dict[str, Any]:
     """Run everything, write the files, return the results dict (also in ``summary.json``)."""
     out = Path(opts.out)
@@ -152,14 +166,7 @@ def reproduce(opts: ReproduceOptions) -> dict[str, Any]:
     rms_do = np.array([r["rms_jerk"] for r in do], float)
     rms_dop = np.array([r["rms_jerk"] for r in dop], float)
     imp = improvement_pct(rms_do, rms_dop)
-    road_rows = []
-    for i in range(scfg.roads):
-        row = {"road": i}
-        for layer in scfg.layers:
-            for k, v in study["layers"][layer][i].items():
-                row[f"{layer}_{k}"] = v
-        row["rms_improvement_pct"] = imp[i]
-        road_rows.append(row)
+    road_rows = road_table(scfg, study, imp)
 
     # 4. cross-check batched vs scalar OSQP on the first roads
     t0 = time.perf_counter()
@@ -264,4 +271,4 @@ def reproduce(opts: ReproduceOptions) -> dict[str, Any]:
     return jsonable(res)
 
 
-__all__ = ["LAYERS_3S", "OUTPUT_FILES", "ReproduceOptions", "reproduce"]
+__all__ = ["LAYERS_3S", "OUTPUT_FILES", "ReproduceOptions", "reproduce", "road_table"]
