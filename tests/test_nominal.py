@@ -142,3 +142,24 @@ def test_bad_inputs_raise_clear_errors():
         ctl(np.array([1.0, 2.0]))
     with pytest.raises(ValueError, match="observation"):
         ctl(np.array([1.0, np.nan, 0.0]))
+
+
+def test_closed_form_equals_osqp_for_generic_rows_of_either_sign():
+    rng = np.random.default_rng(11)
+    qp = CLFCBFQP(CLF, P.u_min, P.u_max)
+    n, checked, infeasible = 1500, 0, 0
+    v, dh = rng.uniform(0, 35, n), rng.uniform(-2.5, 2.5, n)
+    a, b = rng.uniform(-5, 5, n), rng.uniform(-40, 40, n)
+    u_cf, ok_cf = clf_cbf_closed_form(v, dh, a, b, MODEL, CLF, P.u_min, P.u_max)
+    w, c = clf_terms(v, dh, MODEL, CLF)
+    for i in range(n):
+        r = b[i] / a[i]
+        if min(abs(r - P.u_min), abs(r - P.u_max)) < 1e-6:
+            continue
+        u, _, ok = qp.solve(float(w[i]), float(c[i]), float(a[i]), float(b[i]))
+        assert ok == bool(ok_cf[i])
+        if ok:
+            assert u == pytest.approx(float(u_cf[i]), abs=1e-6)
+        infeasible += not ok
+        checked += 1
+    assert checked > 1400 and 0 < infeasible < checked  # both cases occur
