@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 
 from dopcbf_gym.sweep import JOB_KINDS, SweepConfig, chunks, map_jobs, run_sweep
@@ -89,3 +90,33 @@ def test_ray_backend_gives_the_local_results(tmp_path, flaky_kind):
     a = json.loads((tmp_path / "ray" / "aggregate.json").read_text())
     b = json.loads((tmp_path / "local" / "aggregate.json").read_text())
     assert st["done"] == 3 and a == b
+
+
+def test_road_study_same_result_for_any_chunking_workers_and_backend(tmp_path):
+    """Studies at scale: chunks run in one process, a pool or on Ray give the same numbers."""
+    from dopcbf_gym.experiments.runner import ExperimentConfig
+    from dopcbf_gym.experiments.study import StudyConfig, run_study
+
+    exp = ExperimentConfig(road="random", horizon_s=5.0, dt=0.05, solver="closed_form")
+    one = run_study(StudyConfig(roads=6, chunk_size=6, experiment=exp), tmp_path / "a", workers=1, progress=False)
+    pool = run_study(StudyConfig(roads=6, chunk_size=2, experiment=exp), tmp_path / "b", workers=2, progress=False)
+    assert one["layers"] == pool["layers"]
+    pytest.importorskip("ray", reason="the Ray backend is an optional extra")
+    import ray
+
+    try:
+        on_ray = run_study(
+            StudyConfig(roads=6, chunk_size=3, experiment=exp), tmp_path / "c", workers=2, progress=False, backend="ray"
+        )
+    finally:
+        ray.shutdown()
+    assert one["layers"] == on_ray["layers"]
+
+
+def test_study_job_reports_both_layers(tmp_path):
+    from dopcbf_gym.sweep.jobs import study_job
+
+    m = study_job({"roads": 3, "horizon_s": 8.0, "dt": 0.05, "chunk_size": 3}, tmp_path)
+    assert m["docbf_safe_pct"] == 100.0 and m["dopcbf_safe_pct"] == 100.0
+    assert np.isfinite(m["rms_jerk_improvement_mean"])
+    assert sorted(p.name for p in (tmp_path / "roads").glob("chunk_*.json")) == ["chunk_00000_00003.json"]

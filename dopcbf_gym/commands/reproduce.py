@@ -50,6 +50,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--workers", type=_pos_int, default=None, help="processes for the road study (default: all cores)"
     )
+    parser.add_argument("--ray", action="store_true", help="run the road study's chunks as Ray tasks (dopcbf-gym[ray])")
+    parser.add_argument("--address", default=None, help="Ray cluster address, e.g. 'auto' (default: a local Ray)")
     parser.add_argument("--seed", type=_nonneg_int, default=0, help="seed of the random roads (default 0)")
     parser.add_argument("--out", default="results/reproduce", help="output directory (default results/reproduce)")
     parser.add_argument(
@@ -85,6 +87,8 @@ def options_from_args(args: argparse.Namespace):
         roads=roads,
         seed=args.seed,
         workers=args.workers,
+        backend="ray" if args.ray else "local",
+        address=args.address,
         preset=args.preset,
         sigmas=args.sigmas,
         chunk_size=min(args.chunk_size, roads),

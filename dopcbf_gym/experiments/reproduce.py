@@ -58,6 +58,8 @@ class ReproduceOptions:
     roads: int = 1000
     seed: int = 0
     workers: int | None = None
+    backend: str = "local"
+    address: str | None = None
     preset: str = "paper"
     sigmas: tuple[float, ...] = (0.5, 5.0, 50.0)
     chunk_size: int = 200
@@ -73,6 +75,9 @@ class ReproduceOptions:
 
     def __post_init__(self) -> None:
         V.positive_int("roads", self.roads)
+        from dopcbf_gym.sweep.executor import BACKENDS
+
+        V.choice("backend", self.backend, BACKENDS)
         V.positive_int("chunk_size", self.chunk_size)
         if isinstance(self.check_roads, bool) or not isinstance(self.check_roads, int) or self.check_roads < 0:
             raise ValueError(f"check_roads must be an int >= 0, got {self.check_roads!r}")
@@ -160,7 +165,9 @@ def reproduce(opts: ReproduceOptions) -> dict[str, Any]:
     # 3. random roads (batched, chunked, resumable)
     t0 = time.perf_counter()
     scfg = opts.study()
-    study = run_study(scfg, out / "roads", workers=opts.workers, progress=opts.progress)
+    study = run_study(
+        scfg, out / "roads", workers=opts.workers, progress=opts.progress, backend=opts.backend, address=opts.address
+    )
     timing["random_roads"] = time.perf_counter() - t0
     do, dop = study["layers"]["docbf"], study["layers"]["dopcbf"]
     rms_do = np.array([r["rms_jerk"] for r in do], float)

@@ -15,7 +15,6 @@ import hashlib
 import json
 import os
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,6 +28,7 @@ from dopcbf_gym.experiments.io import atomic_write_json, jsonable
 from dopcbf_gym.experiments.runner import PRESETS, ExperimentConfig
 from dopcbf_gym.metrics import summarize
 from dopcbf_gym.roads import KnotRoad, random_road
+from dopcbf_gym.sweep.executor import map_jobs
 
 #: the per-road summary fields the study keeps (all from :func:`summarize`)
 KEEP = (
@@ -147,11 +147,16 @@ def run_study(
     workers: int | None = None,
     progress: bool = True,
     on_chunk: Callable[[dict[str, Any]], None] | None = None,
+    backend: str = "local",
+    address: str | None = None,
 ) -> dict[str, Any]:
     """Run (or resume) the study; returns ``{"omega", "fingerprint", "layers": {layer: [per-road dict]}}``.
 
-    ``workers``: processes (default: all cores; 1 runs in this process). Finished chunks are
-    read back from ``out_dir`` instead of being recomputed. ``on_chunk`` is called after each
+    ``workers``: processes (default: all cores; 1 runs in this process). ``backend="ray"``
+    runs the chunks as Ray tasks (``address``: an existing cluster, e.g. ``"auto"``); road
+    ``i`` is seeded by ``[seed, i]``, so the result does not depend on the chunking, the
+    workers or the backend. Finished chunks are read back from ``out_dir`` instead of being
+    recomputed. ``on_chunk`` is called after each
     newly computed chunk is saved (used by the tests to interrupt a run).
     """
     if not isinstance(cfg, StudyConfig):
@@ -185,19 +190,22 @@ def run_study(
             on_chunk(res)
 
     jobs = [(cfg, lo, hi, omega) for lo, hi in todo]
-    try:
-        if workers == 1 or len(jobs) <= 1:
-            for job in jobs:
-                save(_worker(job))
-        else:
-            import multiprocessing as mp
+    failed: list[str] = []
 
-            with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=mp.get_context("fork")) as ex:
-                for res in ex.map(_worker, jobs):
-                    save(res)
+    def collect(o) -> None:
+        if o.ok:
+            save(o.value)
+        else:
+            lo, hi = jobs[o.index][1:3]
+            failed.append(f"roads {lo}..{hi - 1}: {(o.error or '').splitlines()[0]}")
+
+    try:
+        map_jobs(_worker, jobs, backend=backend, workers=workers, address=address, on_result=collect)
     finally:
         if bar is not None:
             bar.close()
+    if failed:  # the finished chunks are saved: a rerun computes only these
+        raise RuntimeError(f"{len(failed)} chunk(s) of the road study failed: " + "; ".join(failed))
     layers = {layer: [r for lo, hi in cfg.chunks() for r in done[(lo, hi)]["results"][layer]] for layer in cfg.layers}
     return {"omega": omega, "fingerprint": fp, "layers": layers}
 

@@ -3,7 +3,7 @@
 A sweep file (YAML)::
 
     name: filters-vs-seeds
-    kind: rollout            # a job kind of JOB_KINDS
+    kind: rollout            # a job kind of JOB_KINDS (rollout, study, train_eval)
     params: {roads: 20}      # fixed parameters of every job
     grid:                    # cartesian product, added to params
       layer: [none, dopcbf]
@@ -38,6 +38,7 @@ from dopcbf_gym.sweep.executor import JobOutcome, map_jobs
 # kind -> "module:function"; each function takes (params: dict, job_dir: Path) -> dict of metrics
 JOB_KINDS: dict[str, str] = {
     "rollout": "dopcbf_gym.sweep.jobs:rollout_job",
+    "study": "dopcbf_gym.sweep.jobs:study_job",
 }
 
 

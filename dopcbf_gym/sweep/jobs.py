@@ -53,3 +53,58 @@ def rollout_job(params: dict[str, Any], job_dir: Path) -> dict[str, Any]:
     warmup = float(params.get("warmup_s", 5.0))
     summaries = [summarize(rollout(env, policy, seed=road_seed + i), warmup_s=warmup) for i in range(roads)]
     return aggregate(summaries)
+
+
+def _num(x: Any) -> float:
+    """A stored number (JSON keeps NaN as null)."""
+    return float("nan") if x is None else float(x)
+
+
+_STUDY_KEYS = {"roads", "seed", "layers", "preset", "horizon_s", "dt", "gains", "chunk_size", "max_grade_rate"}
+
+
+def study_job(params: dict[str, Any], job_dir: Path) -> dict[str, Any]:
+    """A random-road study (nominal CLF-QP controller behind each layer) in the job directory.
+
+    Returns per layer the share of safe roads, collisions, the mean RMS jerk and, when both
+    ``docbf`` and ``dopcbf`` are studied, the distribution of DOp-CBF's RMS-jerk improvement.
+    Resumable: the study's chunks are checkpointed in ``job_dir``.
+    """
+    from dopcbf_gym.barriers import CBFGains
+    from dopcbf_gym.experiments.runner import ExperimentConfig
+    from dopcbf_gym.experiments.study import StudyConfig, run_study
+    from dopcbf_gym.metrics import distribution, improvement_pct
+
+    _check_keys("study", params, _STUDY_KEYS)
+    gains = V.from_mapping(CBFGains, params.get("gains"), "gains")
+    exp = ExperimentConfig(
+        road="random",
+        horizon_s=float(params.get("horizon_s", 100.0)),
+        dt=float(params.get("dt", 0.01)),
+        gains=gains,
+        preset=params.get("preset", "paper"),
+        solver="closed_form",
+    )
+    cfg = StudyConfig(
+        roads=V.positive_int("roads", params.get("roads", 100)),
+        seed=int(params.get("seed", 0)),
+        layers=tuple(params.get("layers", ("docbf", "dopcbf"))),
+        chunk_size=V.positive_int("chunk_size", params.get("chunk_size", 100)),
+        experiment=exp,
+        max_grade_rate=float(params.get("max_grade_rate", 0.004)),
+    )
+    res = run_study(cfg, job_dir / "roads", workers=1, progress=False)
+    out: dict[str, Any] = {"omega": res["omega"]}
+    for layer, rows in res["layers"].items():
+        out[f"{layer}_safe_pct"] = 100.0 * float(np.mean([not r["any_violation"] for r in rows]))
+        out[f"{layer}_collisions"] = int(sum(r["collision"] for r in rows))
+        out[f"{layer}_rms_jerk"] = distribution([_num(r["rms_jerk"]) for r in rows])["mean"]
+        out[f"{layer}_mean_gap"] = float(np.mean([r["mean_gap"] for r in rows]))
+    if {"docbf", "dopcbf"} <= set(res["layers"]):
+        imp = improvement_pct(
+            [_num(r["rms_jerk"]) for r in res["layers"]["docbf"]],
+            [_num(r["rms_jerk"]) for r in res["layers"]["dopcbf"]],
+        )
+        d = distribution(imp)
+        out.update({f"rms_jerk_improvement_{k}": v for k, v in d.items() if k != "n"})
+    return out
