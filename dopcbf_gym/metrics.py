@@ -119,3 +119,44 @@ def aggregate(summaries: Iterable[Mapping[str, Any]]) -> dict[str, float]:
         "intervention_rate": sum(r["interventions"] for r in rows) / max(total_steps, 1),
         "infeasible_steps": int(sum(r["infeasible_steps"] for r in rows)),
     }
+
+
+def training_stats(
+    cost: Sequence[float],
+    collision: Sequence[bool],
+    intervened: Sequence[bool],
+    jerk: Sequence[float],
+    episode_violation: Sequence[bool] = (),
+) -> dict[str, float]:
+    """Safety and comfort statistics of a batch of training steps (one PPO rollout).
+
+    ``cost``: the env's per-step cost (1.0 when ``h_true < 0``); ``collision``: per-step
+    collision flags; ``intervened``: per-step filter interventions; ``jerk``: per-step
+    ``du/dt`` of the applied input [m/s^3]; ``episode_violation``: one flag per episode that
+    ended in the batch (any violation step in it). Returns the step share of violations
+    (``violation_rate``), the number of ``collisions``, ``intervention_rate``,
+    ``mean_abs_jerk`` and ``rms_jerk`` [m/s^3] and the share of ended episodes with a
+    violation (``violation_episode_rate``; NaN if none ended).
+    """
+    c = np.asarray(cost, dtype=float)
+    n = len(c)
+    j = np.asarray(jerk, dtype=float)
+    ev = np.asarray(episode_violation, dtype=bool)
+    return {
+        "steps": n,
+        "violation_rate": float(np.mean(c > 0.0)) if n else math.nan,
+        "collisions": int(np.sum(np.asarray(collision, dtype=bool))),
+        "intervention_rate": float(np.mean(np.asarray(intervened, dtype=bool))) if n else math.nan,
+        "mean_abs_jerk": float(np.mean(np.abs(j))) if len(j) else math.nan,
+        "rms_jerk": float(np.sqrt(np.mean(j * j))) if len(j) else math.nan,
+        "violation_episode_rate": float(ev.mean()) if len(ev) else math.nan,
+    }
+
+
+def aggregate_ci(per_seed: Sequence[Mapping[str, Any]], keys: Sequence[str] | None = None) -> dict[str, tuple]:
+    """Mean and 95% interval (:func:`mean_ci95`) over seeds of each aggregate column."""
+    rows = list(per_seed)
+    if not rows:
+        return {}
+    keys = list(keys) if keys is not None else [k for k in rows[0] if k != "episodes"]
+    return {k: mean_ci95([float(r[k]) for r in rows]) for k in keys}

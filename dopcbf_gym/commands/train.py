@@ -1,0 +1,84 @@
+"""``dopcbf train``: PPO on the graded-road ACC env, with or without a safety filter."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+HELP = "train PPO with or without the safety filter (run directory with model, logs, checkpoints)"
+
+
+def _kv(text: str):
+    """``key=value`` with a YAML value (``n_steps=256``, ``policy_kwargs={net_arch: [16]}``)."""
+    import yaml
+
+    if "=" not in text:
+        raise argparse.ArgumentTypeError(f"expected key=value, got {text!r}")
+    k, v = text.split("=", 1)
+    return k.strip(), yaml.safe_load(v)
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    from dopcbf_gym.agents.rl import ENGINES, FILTERS
+
+    parser.add_argument("--filter", choices=FILTERS, default="dopcbf", help="safety filter during training")
+    parser.add_argument("--seed", type=int, default=0, help="training seed (0..999)")
+    parser.add_argument("--timesteps", type=int, default=None, help="env steps (default: the hyperparameter file)")
+    parser.add_argument("--n-envs", type=int, default=None, help="parallel envs (default: the hyperparameter file)")
+    parser.add_argument(
+        "--engine", choices=ENGINES, default="scalar", help="DummyVecEnv of envs, or the batched engine"
+    )
+    parser.add_argument(
+        "--hyperparams", default=None, help="YAML keyed by env id (default: dopcbf_gym/hyperparams/ppo.yml)"
+    )
+    parser.add_argument("--env-id", default="dopcbf_gym/GradedACC-v0", help="key in the hyperparameter file")
+    parser.add_argument(
+        "--hp", type=_kv, action="append", default=[], metavar="KEY=VALUE", help="override a hyperparameter"
+    )
+    parser.add_argument(
+        "--intervention-penalty",
+        type=float,
+        default=0.0,
+        help="reward penalty per unit of the filter's action change (normalised units; default 0 = off)",
+    )
+    parser.add_argument("--leader", choices=("constant", "braking"), default=None, help="leader kind (env option)")
+    parser.add_argument("--checkpoint-freq", type=int, default=None, help="env steps between checkpoints")
+    parser.add_argument("--run-dir", default=None, help="output directory (default runs/ppo_<filter>_s<seed>)")
+    parser.add_argument(
+        "--resume", action="store_true", help="continue the run in --run-dir from its newest checkpoint"
+    )
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--no-tensorboard", action="store_true", help="no TensorBoard event files")
+
+
+def run(args: argparse.Namespace) -> int:
+    from dopcbf_gym.agents import rl
+
+    env_kwargs = {"leader": {"kind": args.leader}} if args.leader else None
+    res = rl.train(
+        filter=args.filter,
+        seed=args.seed,
+        timesteps=args.timesteps,
+        n_envs=args.n_envs,
+        run_dir=args.run_dir,
+        engine=args.engine,
+        intervention_penalty=args.intervention_penalty,
+        hyperparams_file=args.hyperparams,
+        env_id=args.env_id,
+        env_kwargs=env_kwargs,
+        checkpoint_freq=args.checkpoint_freq,
+        overrides=dict(args.hp),
+        resume=args.resume,
+        progress_bar=not args.no_progress,
+        tensorboard=not args.no_tensorboard,
+    )
+    log = rl.read_training_log(res.run_dir / "training_log.csv")
+    summary = {
+        "run_dir": str(res.run_dir),
+        "timesteps": int(res.model.num_timesteps),
+        "steps_per_s": round(res.steps_per_s, 1),
+        "violation_steps_total": int(log["violation_steps_total"][-1]) if len(log["timesteps"]) else 0,
+        "collisions_total": int(log["collisions_total"][-1]) if len(log["timesteps"]) else 0,
+    }
+    print(json.dumps(summary))
+    return 0

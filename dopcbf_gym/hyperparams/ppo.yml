@@ -1,0 +1,27 @@
+# PPO hyperparameters keyed by env id (the rl-baselines3-zoo layout).
+# Keys other than the special ones below are passed to stable_baselines3.PPO unchanged.
+# Special keys: n_timesteps, n_envs, policy, normalize (VecNormalize on observations),
+# normalize_kwargs, env_kwargs (passed to GradedACCEnv), checkpoint_freq [env steps].
+# The shipped policies (dopcbf_gym/data/policies) were trained with exactly these values.
+dopcbf_gym/GradedACC-v0:
+  n_timesteps: 100000
+  n_envs: 4
+  policy: MlpPolicy
+  normalize: true
+  normalize_kwargs:
+    norm_obs: true
+    norm_reward: false
+  checkpoint_freq: 20000
+  n_steps: 512          # per env: 2048 steps per rollout
+  batch_size: 256
+  n_epochs: 10
+  gamma: 0.99
+  gae_lambda: 0.95
+  learning_rate: 3.0e-4
+  clip_range: 0.2
+  ent_coef: 0.0
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+  policy_kwargs:
+    net_arch: [32, 32]   # small on purpose: each shipped policy is a few tens of KB
+  env_kwargs: {}

@@ -1,0 +1,354 @@
+"""RL baselines: training runs, resume, evaluation determinism, benchmark columns from metrics."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from dopcbf_gym import metrics  # noqa: E402
+from dopcbf_gym.agents import rl  # noqa: E402
+from dopcbf_gym.commands import benchmark as bm  # noqa: E402
+from dopcbf_gym.rollout import Trajectory  # noqa: E402
+
+TINY = {"n_steps": 256, "batch_size": 128, "n_epochs": 2}
+
+
+def _same(a, b) -> bool:
+    """Equality of flat dicts with NaN == NaN."""
+    if a.keys() != b.keys():
+        return False
+    for k in a:
+        x, y = a[k], b[k]
+        if isinstance(x, float) and isinstance(y, float) and math.isnan(x) and math.isnan(y):
+            continue
+        if x != y:
+            return False
+    return True
+
+
+def _rows(path):
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+# ---------------------------------------------------------------------------------------
+# training
+# ---------------------------------------------------------------------------------------
+def test_tiny_training_writes_model_logs_checkpoint_and_resume_continues(tmp_path):
+    run = tmp_path / "run"
+    kw = {"filter": "dopcbf", "seed": 1, "n_envs": 2, "run_dir": run, "overrides": TINY, "progress_bar": False}
+    res = rl.train(timesteps=1024, checkpoint_freq=512, **kw)
+    assert res.model.num_timesteps == 1024 and res.resumed_from is None
+    for f in ("model.zip", "config.yaml", "versions.json", "training_log.csv", "obs_norm.json", "vecnormalize.pkl"):
+        assert (run / f).exists(), f
+    assert list((run / "tb").glob("events.out.tfevents.*"))
+    ck = rl.latest_checkpoint(run)
+    assert ck is not None and ck[1] == 1024 and (run / "checkpoints" / "vecnormalize_1024_steps.pkl").exists()
+    assert (run / "checkpoints" / "model_512_steps.zip").exists()
+    log = _rows(run / "training_log.csv")
+    assert [int(r["timesteps"]) for r in log] == [512, 1024]
+    assert tuple(log[0].keys()) == rl.LOG_COLUMNS
+    versions = json.loads((run / "versions.json").read_text())
+    assert {"torch", "stable_baselines3", "gymnasium", "numpy"} <= set(versions)
+
+    # a finished directory is not silently overwritten; a changed config cannot be resumed
+    with pytest.raises(FileExistsError):
+        rl.train(timesteps=1024, **kw)
+    with pytest.raises(ValueError, match="differs"):
+        rl.train(timesteps=2048, resume=True, **{**kw, "filter": "none"})
+
+    res2 = rl.train(timesteps=2048, checkpoint_freq=512, resume=True, **kw)
+    assert res2.resumed_from == 1024 and res2.model.num_timesteps == 2048
+    log = _rows(run / "training_log.csv")
+    assert [int(r["timesteps"]) for r in log] == [512, 1024, 1536, 2048]
+    assert [int(r["rollout"]) for r in log] == [1, 2, 3, 4]
+    assert rl.latest_checkpoint(run)[1] == 2048
+    # the log's run totals are consistent with its per-rollout columns
+    coll = np.cumsum([int(r["collisions"]) for r in log])
+    assert [int(r["collisions_total"]) for r in log] == coll.tolist()
+    # the DOp-CBF filter keeps training safe (h_true >= 0 at every step), as the benchmark claims
+    assert int(log[-1]["violation_steps_total"]) == 0 and int(log[-1]["collisions_total"]) == 0
+    assert all(float(r["intervention_rate"]) >= 0.0 for r in log)
+
+
+def test_train_cli_and_script_share_the_command(tmp_path):
+    from dopcbf_gym.cli import main
+
+    run = tmp_path / "cli"
+    argv = ["train", "--filter", "none", "--timesteps", "512", "--n-envs", "2", "--run-dir", str(run)]
+    argv += ["--hp", "n_steps=256", "--hp", "batch_size=128", "--hp", "n_epochs=1", "--no-progress"]
+    assert main(argv) == 0
+    assert (run / "model.zip").exists()
+    cfg = (run / "config.yaml").read_text()
+    assert "filter: none" in cfg and "n_epochs: 1" in cfg
+
+
+def test_train_config_validation(tmp_path):
+    with pytest.raises(ValueError, match="filter"):
+        rl.resolve_config(filter="dopcbff")
+    with pytest.raises(ValueError, match="seed"):
+        rl.resolve_config(seed=rl.MAX_TRAIN_SEED + 1)
+    with pytest.raises(ValueError, match="engine"):
+        rl.resolve_config(engine="gpu")
+    bad = tmp_path / "hp.yml"
+    bad.write_text("dopcbf_gym/GradedACC-v0:\n  n_stepz: 12\n")
+    with pytest.raises(ValueError, match="n_stepz"):
+        rl.load_hyperparams(path=bad)
+    with pytest.raises(ValueError, match="no hyperparameters"):
+        rl.load_hyperparams("CartPole-v1")
+    # training and evaluation seeds never meet
+    top = rl.TRAIN_SEED_STRIDE * rl.MAX_TRAIN_SEED + 64
+    assert top < rl.heldout_roads(1)[0]
+
+
+def test_batched_engine_is_lazy_with_a_clear_error_if_missing():
+    try:
+        import dopcbf_gym.vector  # noqa: F401
+    except ImportError:
+        with pytest.raises(RuntimeError, match="batched"):
+            rl.make_vec_env("dopcbf", 2, 0, engine="batched")
+    else:
+        venv = rl.make_vec_env("dopcbf", 2, 0, engine="batched")
+        assert venv.num_envs == 2
+        venv.close()
+
+
+# ---------------------------------------------------------------------------------------
+# envs and policies
+# ---------------------------------------------------------------------------------------
+def test_make_env_filter_inside_monitor_sees_the_shaped_reward():
+    def episode(penalty):
+        env = rl.make_env("dopcbf", seed=5, intervention_penalty=penalty, max_episode_steps=300)
+        env.reset(seed=5)
+        rewards, change = [], 0.0
+        while True:
+            _, r, term, trunc, info = env.step(np.array([1.0], np.float32))
+            rewards.append(r)
+            sf = info["safety_filter"]
+            change += abs(float(sf["action_applied"][0]) - 1.0)
+            if term or trunc:
+                return info["episode"]["r"], sum(rewards), change
+
+    ep0, sum0, ch0 = episode(0.0)
+    ep1, sum1, ch1 = episode(0.5)
+    assert ch0 > 0 and ch0 == pytest.approx(ch1)  # full throttle is cut back by the filter
+    assert ep1 == pytest.approx(sum1, abs=1e-4) and ep0 == pytest.approx(sum0, abs=1e-4)
+    assert sum1 == pytest.approx(sum0 - 0.5 * ch0, rel=1e-9)
+    with pytest.raises(ValueError, match="filter"):
+        rl.make_env("shield")
+
+
+@pytest.mark.parametrize("activation", ["tanh", "relu"])
+def test_numpy_actor_matches_sb3_predict(activation):
+    import torch.nn as nn
+    from stable_baselines3 import PPO
+
+    fn = {"tanh": nn.Tanh, "relu": nn.ReLU}[activation]
+    model = PPO(
+        "MlpPolicy", rl.make_env("none"), seed=3, device="cpu", policy_kwargs={"net_arch": [8, 8], "activation_fn": fn}
+    )
+    norm = rl.ObsNormalizer(mean=[60.0, 20.0, 0.0], var=[400.0, 25.0, 4.0], clip_obs=5.0)
+    fast, slow = rl.SB3Policy(model, norm, fast=True), rl.SB3Policy(model, norm, fast=False)
+    assert fast._layers is not None and slow._layers is None
+    rng = np.random.default_rng(0)
+    obs = np.column_stack([rng.uniform(0, 200, 300), rng.uniform(0, 35, 300), rng.uniform(-20, 20, 300)])
+    obs = obs.astype(np.float32)
+    a_fast = np.array([fast(o) for o in obs])
+    a_slow = np.array([slow(o) for o in obs])
+    np.testing.assert_allclose(a_fast, a_slow, atol=1e-5)
+    assert a_fast.min() >= -1.0 and a_fast.max() <= 1.0
+    # the normaliser is VecNormalize's transform
+    o = obs[0].astype(np.float64)
+    ref = np.clip((o - norm.mean) / np.sqrt(norm.var + norm.epsilon), -5.0, 5.0)
+    np.testing.assert_allclose(norm(obs[0]), ref, rtol=1e-6)
+
+
+# ---------------------------------------------------------------------------------------
+# evaluation
+# ---------------------------------------------------------------------------------------
+def test_evaluate_is_deterministic_under_seeds_for_any_policy_kind():
+    from stable_baselines3 import PPO
+
+    roads = rl.heldout_roads(2) + ["three_section"]
+
+    def env_fn():
+        return rl.make_env("dopcbf")
+
+    def run(make_policy):
+        return rl.evaluate(make_policy(), env_fn, roads, max_steps=150)
+
+    model = PPO("MlpPolicy", rl.make_env("dopcbf"), seed=0, device="cpu", policy_kwargs={"net_arch": [8]})
+    makers = {
+        "random": lambda: rl.RandomPolicy(seed=7),
+        "hand-written": lambda: lambda obs: np.array([np.tanh((obs[0] - 60.0) / 20.0)], np.float32),
+        "sb3 model": lambda: model,
+        "sb3 policy": lambda: rl.SB3Policy(model),
+    }
+    reports = {k: (run(m), run(m)) for k, m in makers.items()}
+    for name, (a, b) in reports.items():
+        assert len(a.summaries) == 3, name
+        assert all(_same(x, y) for x, y in zip(a.summaries, b.summaries, strict=True)), name
+        assert _same(a.aggregate, b.aggregate), name
+        assert a.aggregate == metrics.aggregate(a.summaries)
+    # different roads really differ, so the equality above is not vacuous
+    s = reports["hand-written"][0].summaries
+    assert s[0]["mean_gap"] != s[1]["mean_gap"]
+    # an SB3 model and its numpy actor give the same benchmark numbers (up to float rounding)
+    a, b = reports["sb3 model"][0].aggregate, reports["sb3 policy"][0].aggregate
+    assert a.keys() == b.keys() and all(b[k] == pytest.approx(a[k], rel=1e-6, abs=1e-9) for k in a)
+    with pytest.raises(TypeError):
+        rl.evaluate(42, env_fn, roads)
+    with pytest.raises(ValueError):
+        rl.evaluate(rl.RandomPolicy(), env_fn, [])
+
+
+# ---------------------------------------------------------------------------------------
+# metrics behind the benchmark columns, by hand
+# ---------------------------------------------------------------------------------------
+def _traj(h_true, D, v, u, intervened, feasible, reward, collided=False):
+    n = len(h_true)
+    data = {k: np.full(n, np.nan) for k in ("s", "v_lead", "u_agent", "theta", "d", "theta_hat", "d_hat", "h", "iota")}
+    data.update(
+        t=np.arange(1, n + 1) * 0.1,
+        s=np.arange(n) * 2.0,
+        h_true=np.array(h_true, float),
+        D=np.array(D, float),
+        v=np.array(v, float),
+        u=np.array(u, float),
+        intervened=np.array(intervened, bool),
+        feasible=np.array(feasible, bool),
+        reward=np.array(reward, float),
+        cost=(np.array(h_true) < 0).astype(float),
+        solve_time=np.full(n, np.nan),
+    )
+    return Trajectory(dt=0.1, v_ref=25.0, data=data, collided=collided)
+
+
+def test_benchmark_columns_from_metrics_match_hand_computed_values():
+    # episode A: 5 steps, violations at steps 2 and 3, two interventions, one infeasible step
+    A = _traj([1, -1, -2, 3, 4], [50, 40, 30, 35, 45], [20, 22, 24, 26, 28], [0, 1, 1, 3, 2],
+              [0, 1, 1, 0, 0], [1, 1, 0, 1, 1], [1, 2, 3, 4, 5])  # fmt: skip
+    # episode B: 4 steps, safe, ends in a collision
+    B = _traj([5, 5, 5, 5], [10, 8, 6, 4], [25, 25, 30, 20], [2, 2, 2, 2], [1, 1, 1, 1], [1, 1, 1, 1],
+              [1, 1, 1, -10], collided=True)  # fmt: skip
+    sa, sb = metrics.summarize(A, warmup_s=0.1), metrics.summarize(B, warmup_s=0.1)
+    # by hand
+    assert sa["return"] == 15.0 and sb["return"] == -7.0
+    assert sa["violation_steps"] == 2 and sa["violation_share"] == pytest.approx(0.4) and sa["any_violation"]
+    assert sa["speed_error"] == pytest.approx((5 + 3 + 1 + 1 + 3) / 5)
+    assert sb["speed_error"] == pytest.approx((0 + 0 + 5 + 5) / 4)
+    assert sa["mean_gap"] == pytest.approx(40.0) and sb["mean_gap"] == pytest.approx(7.0)
+    # du/dt of A = [10, 0, 20, -10] m/s^3 at t = 0.1..0.4 s; the first is inside the 0.1 s warm-up
+    assert sa["rms_jerk"] == pytest.approx(math.sqrt((0 + 400 + 100) / 3))
+    assert sb["rms_jerk"] == 0.0
+    assert sa["intervention_rate"] == pytest.approx(0.4) and sa["infeasible_steps"] == 1
+
+    # two "seeds": seed 0 ran A and B, seed 1 ran A twice
+    tagged = [dict(s, row="ppo_dopcbf", road_set="heldout", seed=sd, road=i)
+              for i, (sd, s) in enumerate([(0, sa), (0, sb), (1, sa), (1, sa)])]  # fmt: skip
+    agg = bm.aggregate_rows(tagged, bm.ROWS, "heldout")["ppo_dopcbf"]
+    s0, s1 = agg["per_seed"][0], agg["per_seed"][1]
+    assert s0["violation_episodes_pct"] == 50.0 and s1["violation_episodes_pct"] == 100.0
+    assert s0["violation_time_share"] == pytest.approx(2 / 9) and s1["violation_time_share"] == pytest.approx(0.4)
+    assert s0["collisions"] == 1 and s1["collisions"] == 0
+    assert s0["mean_return"] == pytest.approx(4.0) and s1["mean_return"] == pytest.approx(15.0)
+    assert s0["speed_error"] == pytest.approx((2.6 + 2.5) / 2)
+    assert s0["mean_gap"] == pytest.approx(23.5)
+    assert s0["intervention_rate"] == pytest.approx(6 / 9) and s1["intervention_rate"] == pytest.approx(0.4)
+    assert s0["infeasible_steps"] == 1 and s1["infeasible_steps"] == 2
+    # mean and 95% interval over the two seeds: m +- t(0.975, 1) * sd / sqrt(2), t = 12.7062
+    m, lo, hi = agg["ci95"]["mean_return"]
+    half = 12.7062047 * np.std([4.0, 15.0], ddof=1) / math.sqrt(2)
+    assert m == pytest.approx(9.5) and lo == pytest.approx(9.5 - half) and hi == pytest.approx(9.5 + half)
+    # the pooled column over all four episodes
+    assert agg["pooled"]["episodes"] == 4 and agg["pooled"]["collisions"] == 1
+    # the Markdown cell shows those numbers
+    table = bm.markdown_table({"ppo_dopcbf": agg}, bm.ROWS, {})
+    line = next(ln for ln in table.splitlines() if ln.startswith("| PPO trained with DOp-CBF |"))
+    h = 12.7062047 * np.std([50.0, 100.0], ddof=1) / math.sqrt(2)  # episodes with violation: 50 % and 100 %
+    assert line.split("|")[2].strip() == f"75.0 [{75 - h:.1f}, {75 + h:.1f}]"
+    assert "| nominal CLF-QP + DOp-CBF | skipped |" in table
+
+
+def test_training_stats_by_hand():
+    st = metrics.training_stats(
+        cost=[0, 1, 1, 0], collision=[0, 0, 0, 1], intervened=[1, 0, 0, 0], jerk=[3, -4, 0, 0], episode_violation=[1, 0]
+    )
+    assert st["violation_rate"] == 0.5 and st["collisions"] == 1 and st["intervention_rate"] == 0.25
+    assert st["mean_abs_jerk"] == pytest.approx(7 / 4) and st["rms_jerk"] == pytest.approx(math.sqrt(25 / 4))
+    assert st["violation_episode_rate"] == 0.5
+    assert math.isnan(metrics.training_stats([], [], [], [])["violation_rate"])
+
+
+# ---------------------------------------------------------------------------------------
+# the benchmark command
+# ---------------------------------------------------------------------------------------
+def test_benchmark_command_small_run_uses_rollout_and_metrics(tmp_path):
+    out = tmp_path / "bench"
+    docs = tmp_path / "doc.md"
+    docs.write_text(f"intro\n{bm.DOCS_START}\nold table\n{bm.DOCS_END}\noutro\n")
+    p = argparse.ArgumentParser()
+    bm.configure(p)
+    args = p.parse_args(["--roads", "2", "--seeds", "0", "1", "--rows", "random", "random+dopcbf", "--workers", "1",
+                         "--out", str(out), "--policies", str(tmp_path), "--no-plots", "--docs", str(docs)])  # fmt: skip
+    assert bm.run(args) == 0
+    res = json.loads((out / "results.json").read_text())
+    for key, layer in (("random", "none"), ("random+dopcbf", "dopcbf")):
+        for sd in (0, 1):
+            direct = rl.evaluate(rl.RandomPolicy(seed=sd), lambda layer=layer: rl.make_env(layer), rl.heldout_roads(2))
+            stored = res["heldout"][key]["per_seed"][str(sd)]
+            for col, val in direct.aggregate.items():
+                assert stored[col] == pytest.approx(val, nan_ok=True), (key, sd, col)
+    assert res["heldout"]["random+dopcbf"]["pooled"]["episodes"] == 4
+    assert res["three_section"]["random"]["pooled"]["episodes"] == 2
+    rows = _rows(out / "results.csv")
+    assert {(r["road_set"], r["row"]) for r in rows} == {
+        (a, b) for a in ("heldout", "three_section") for b in ("random", "random+dopcbf")
+    }
+    assert len(_rows(out / "episodes.csv")) == 2 * 2 * (2 + 1)
+    table = (out / "table.md").read_text()
+    assert "random agent + DOp-CBF" in table
+    text = docs.read_text()
+    assert text.startswith("intro\n") and text.endswith("outro\n") and "old table" not in text
+    assert "random agent + DOp-CBF" in text
+
+
+def test_benchmark_rejects_unknown_rows_and_missing_policies(tmp_path):
+    p = argparse.ArgumentParser()
+    bm.configure(p)
+    with pytest.raises(ValueError, match="rows"):
+        bm.run(p.parse_args(["--rows", "ppo_magic", "--out", str(tmp_path)]))
+    with pytest.raises(FileNotFoundError, match="ppo_dopcbf_s0"):
+        bm.run(p.parse_args(["--rows", "ppo_dopcbf", "--policies", str(tmp_path), "--out", str(tmp_path)]))
+
+
+# ---------------------------------------------------------------------------------------
+# shipped policies
+# ---------------------------------------------------------------------------------------
+def test_shipped_policies_are_small_complete_and_trained_with_the_repo_hyperparameters():
+    import yaml
+
+    d = rl.shipped_policies_dir()
+    names = [bm.policy_name(f, s) for f in bm.TRAIN_FILTERS for s in bm.TRAIN_SEEDS]
+    total = sum(f.stat().st_size for f in d.rglob("*") if f.is_file())
+    assert total < 600_000, f"shipped policies take {total} bytes"
+    hp = rl.load_hyperparams()
+    for name in names:
+        run = d / name
+        for f in ("model.zip", "config.yaml", "training_log.csv", "obs_norm.json", "versions.json"):
+            assert (run / f).exists(), (name, f)
+        cfg = yaml.safe_load((run / "config.yaml").read_text())
+        assert cfg["timesteps"] == hp["n_timesteps"] and cfg["n_envs"] == hp["n_envs"]
+        expect = {k: v for k, v in hp.items() if k not in ("n_timesteps", "n_envs", "checkpoint_freq", "env_kwargs")}
+        assert cfg["hyperparams"] == expect, name
+        log = rl.read_training_log(run / "training_log.csv")
+        assert log["timesteps"][-1] >= hp["n_timesteps"]
+    pol = rl.load_policy(d / names[0])
+    assert pol._layers is not None
