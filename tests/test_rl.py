@@ -352,3 +352,56 @@ def test_shipped_policies_are_small_complete_and_trained_with_the_repo_hyperpara
         assert log["timesteps"][-1] >= hp["n_timesteps"]
     pol = rl.load_policy(d / names[0])
     assert pol._layers is not None
+
+
+def test_light_imports_do_not_pull_in_torch():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, dopcbf_gym, dopcbf_gym.agents\n"
+        "from dopcbf_gym.cli import build_parser\n"
+        "build_parser()\n"
+        "print('torch' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False", out.stderr
+    from dopcbf_gym.commands import train
+
+    p = argparse.ArgumentParser()
+    train.configure(p)
+    assert p.parse_args(["--filter", "robust"]).filter == "robust"
+    assert set(rl.FILTERS) == set(p._option_string_actions["--filter"].choices)
+
+
+def test_benchmark_nominal_row_uses_the_filter_estimate_or_is_skipped_with_a_note(tmp_path, monkeypatch):
+    import sys
+    import types
+
+    made = {}
+
+    class FakeNominal:  # full throttle, like a CLF controller far below v_ref
+        def __init__(self, model, dt, layer, solver, d_hat_source, state_source):
+            made.update(layer=layer, dt=dt, d_hat=d_hat_source(), state=state_source())
+
+        def __call__(self, obs):
+            return np.array([1.0])
+
+    fake = types.ModuleType("dopcbf_gym.agents.nominal")
+    fake.NominalController = FakeNominal
+    monkeypatch.setitem(sys.modules, "dopcbf_gym.agents.nominal", fake)
+    p = argparse.ArgumentParser()
+    bm.configure(p)
+    base = ["--roads", "1", "--seeds", "0", "--rows", "nominal+dopcbf", "--workers", "1", "--no-plots"]
+    assert bm.run(p.parse_args([*base, "--out", str(tmp_path / "a"), "--policies", str(tmp_path)])) == 0
+    assert made["layer"] == "none" and made["dt"] == 0.1 and made["d_hat"] == 0.0 and len(made["state"]) == 3
+    res = json.loads((tmp_path / "a" / "results.json").read_text())
+    direct = rl.evaluate(lambda obs: np.array([1.0]), lambda: rl.make_env("dopcbf"), rl.heldout_roads(1))
+    assert res["heldout"]["nominal+dopcbf"]["per_seed"]["0"]["speed_error"] == pytest.approx(
+        direct.aggregate["speed_error"]
+    )
+
+    monkeypatch.setitem(sys.modules, "dopcbf_gym.agents.nominal", None)  # import now fails
+    assert bm.run(p.parse_args([*base, "--out", str(tmp_path / "b"), "--policies", str(tmp_path)])) == 0
+    table = (tmp_path / "b" / "table.md").read_text()
+    assert "| nominal CLF-QP + DOp-CBF | skipped |" in table and "row skipped" in table

@@ -85,14 +85,27 @@ def configure(parser: argparse.ArgumentParser) -> None:
 # ---------------------------------------------------------------------------------------
 # agents
 # ---------------------------------------------------------------------------------------
-def make_nominal_policy(env) -> Any:
-    """The nominal CLF-QP controller of :mod:`dopcbf_gym.agents.nominal` as a policy.
+def _find_filter(env):
+    from dopcbf_gym.wrappers.safety_filter import SafetyFilter
 
-    Looks for ``make_policy(env)`` there (the agreed hook), else a class ``NominalController``
-    / ``NominalPolicy`` / ``CLFQPController`` built with ``env`` or with no argument. Raises
-    ``ImportError`` (with the reason) when none is available.
+    e = env
+    while e is not None:
+        if isinstance(e, SafetyFilter):
+            return e
+        e = getattr(e, "env", None)
+    return None
+
+
+def make_nominal_policy(env) -> Any:
+    """The nominal CLF-QP controller of :mod:`dopcbf_gym.agents.nominal` as a policy for ``env``.
+
+    Uses a ``make_policy(env)`` hook there if it exists; else builds its ``NominalController``
+    as the CLF-only nominal source (``layer="none"``) for ``env``'s safety filter, reading the
+    filter's disturbance estimate and the exact measurements (so that the filtered result is
+    the paper's joint CLF-CBF-QP). Raises ``ImportError`` (with the reason) if neither exists.
     """
     import importlib
+    import inspect
 
     from dopcbf_gym.rollout import as_policy
 
@@ -100,21 +113,28 @@ def make_nominal_policy(env) -> Any:
         mod = importlib.import_module("dopcbf_gym.agents.nominal")
     except ImportError as exc:
         raise ImportError(f"dopcbf_gym.agents.nominal is not available ({exc})") from exc
-    errors = []
-    for name in ("make_policy", "NominalController", "NominalPolicy", "CLFQPController"):
-        factory = getattr(mod, name, None)
-        if factory is None:
-            continue
-        for args in ((env,), ()):
-            try:
-                pol = factory(*args)
-                as_policy(pol)
-                return pol
-            except TypeError as exc:
-                errors.append(f"{name}{'(env)' if args else '()'}: {exc}")
-    raise ImportError(
-        "dopcbf_gym.agents.nominal has no usable make_policy(env) / controller class: " + "; ".join(errors)
-    )
+    if hasattr(mod, "make_policy"):
+        pol = mod.make_policy(env)
+        as_policy(pol)
+        return pol
+    cls = getattr(mod, "NominalController", None)
+    if cls is None:
+        raise ImportError("dopcbf_gym.agents.nominal has neither make_policy(env) nor NominalController")
+    base = env.unwrapped
+    sf = _find_filter(env)
+    offer = {
+        "model": base.acc_model,
+        "dt": base.control_period,
+        "layer": "none",
+        "solver": "closed_form",
+        "state_source": base.safety_measurement,
+    }
+    if sf is not None:
+        offer["d_hat_source"] = lambda: sf.observer.d_hat
+    params = inspect.signature(cls).parameters
+    pol = cls(**{k: v for k, v in offer.items() if k in params})
+    as_policy(pol)
+    return pol
 
 
 def _env_kwargs_of(policies_dir: Path) -> dict[str, Any]:
@@ -143,8 +163,13 @@ def _eval_task(task: dict[str, Any]) -> dict[str, Any]:
         policy = rl.load_policy(Path(task["policies_dir"]) / policy_name(row.train, seed))
     elif row.agent == "random":
         policy = rl.RandomPolicy(seed=seed)
-    else:
-        policy = make_nominal_policy(env_fn().unwrapped)
+    else:  # the controller reads this env's filter: build both once
+        env = env_fn()
+        policy = make_nominal_policy(env)
+
+        def env_fn():
+            return env
+
     t0 = time.perf_counter()
     out = []
     for kind, roads, sections in task["road_sets"]:
@@ -397,9 +422,10 @@ def run(args: argparse.Namespace) -> int:
     env_kwargs = _env_kwargs_of(policies_dir)
 
     notes: dict[str, str] = {}
+    table_rows = rows  # a skipped row stays in the table, marked
     if any(r.agent == "nominal" for r in rows):
         try:
-            make_nominal_policy(rl.make_env("dopcbf", **env_kwargs).unwrapped)
+            make_nominal_policy(rl.make_env("dopcbf", **env_kwargs))
         except ImportError as exc:
             notes["nominal CLF-QP + DOp-CBF"] = f"row skipped: {exc}"
             rows = tuple(r for r in rows if r.agent != "nominal")
@@ -449,11 +475,11 @@ def run(args: argparse.Namespace) -> int:
     md = [
         f"### Held-out random roads ({args.roads} roads per agent and seed, seeds {seeds}; mean [95 % interval] over seeds)",
         "",
-        markdown_table(agg_heldout, rows, notes),
+        markdown_table(agg_heldout, table_rows, notes),
         "",
         "### Three-section road (flat, decline, incline; one episode per seed)",
         "",
-        markdown_table(agg_ts, rows, {}),
+        markdown_table(agg_ts, table_rows, {}),
         "",
         "### Violations and collisions during training (training logs of the evaluated runs)",
         "",

@@ -19,8 +19,11 @@ def _kv(text: str):
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    from dopcbf_gym.agents.rl import ENGINES, FILTERS
+    # light imports only: building the CLI parser must not import torch
+    from dopcbf_gym.wrappers.safety_filter import LAYERS
 
+    FILTERS = tuple(sorted(LAYERS, key=("none", "cbf", "docbf", "dopcbf", "robust").index))
+    ENGINES = ("scalar", "batched")
     parser.add_argument("--filter", choices=FILTERS, default="dopcbf", help="safety filter during training")
     parser.add_argument("--seed", type=int, default=0, help="training seed (0..999)")
     parser.add_argument("--timesteps", type=int, default=None, help="env steps (default: the hyperparameter file)")
