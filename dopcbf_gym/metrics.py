@@ -146,7 +146,7 @@ def training_stats(
         "steps": n,
         "violation_rate": float(np.mean(c > 0.0)) if n else math.nan,
         "collisions": int(np.sum(np.asarray(collision, dtype=bool))),
-        "intervention_rate": float(np.mean(np.asarray(intervened, dtype=bool))) if n else math.nan,
+        "intervention_rate": float(np.mean(np.asarray(intervened, dtype=bool))) if len(intervened) else math.nan,
         "mean_abs_jerk": float(np.mean(np.abs(j))) if len(j) else math.nan,
         "rms_jerk": float(np.sqrt(np.mean(j * j))) if len(j) else math.nan,
         "violation_episode_rate": float(ev.mean()) if len(ev) else math.nan,

@@ -136,7 +136,12 @@ def make_vec_env(
         if intervention_penalty:
             raise ValueError("intervention_penalty is only supported with engine='scalar'")
         return make_sb3_vecenv(
-            n_envs, layer=filter, seed=seed, env_kwargs=env_kwargs, gains=gains, solver="closed_form"
+            n_envs,
+            layer=filter,
+            seed=TRAIN_SEED_STRIDE * seed,
+            env_kwargs=env_kwargs,
+            gains=gains,
+            solver="closed_form",
         )
     from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -298,7 +303,8 @@ class SafetyLogCallback(_base_callback()):
         if rows:
             last = rows[-1]
             self.rollout = int(last["rollout"])
-            self.collisions_total = int(last["collisions_total"])
+            self.collisions_total = float(last["collisions_total"])
+            self.collisions_total = int(self.collisions_total) if math.isfinite(self.collisions_total) else math.nan
             self.violation_steps_total = int(last["violation_steps_total"])
         text = ",".join(LOG_COLUMNS) + "\n" + "".join(",".join(r[c] for c in LOG_COLUMNS) + "\n" for r in rows)
         _atomic_write_text(self.csv_path, text)
@@ -312,10 +318,15 @@ class SafetyLogCallback(_base_callback()):
         for i, info in enumerate(infos):
             cost = float(info.get("cost", 0.0))
             self._cost.append(cost)
-            self._coll.append(bool(info.get("collision", False)))
-            sf = info.get("safety_filter") or {}
-            self._interv.append(bool(sf.get("intervened", False)) and sf.get("layer") != "none")
-            self._jerk.append(float(info.get("jerk", 0.0)))
+            # keys an env does not report (e.g. a batched engine without "collision" or
+            # "jerk") are logged as NaN, never as zero
+            self._coll.append(info.get("collision"))
+            sf = info.get("safety_filter")
+            if sf is not None:
+                self._interv.append(bool(sf.get("intervened", False)) and sf.get("layer") != "none")
+            else:
+                self._interv.append(info.get("intervened"))
+            self._jerk.append(info.get("jerk"))
             self._ep_viol[i] |= cost > 0.0
             if dones[i]:
                 self._ep_flags.append(bool(self._ep_viol[i]))
@@ -327,7 +338,21 @@ class SafetyLogCallback(_base_callback()):
         return True
 
     def _on_rollout_end(self) -> None:
-        st = metrics.training_stats(self._cost, self._coll, self._interv, self._jerk, self._ep_flags)
+        known = {
+            name: all(x is not None for x in seq)
+            for name, seq in (("coll", self._coll), ("interv", self._interv), ("jerk", self._jerk))
+        }
+        st = metrics.training_stats(
+            self._cost,
+            self._coll if known["coll"] else [],
+            self._interv if known["interv"] else [],
+            self._jerk if known["jerk"] else [],
+            self._ep_flags,
+        )
+        if not known["coll"]:
+            st["collisions"] = math.nan
+        if not known["interv"]:
+            st["intervention_rate"] = math.nan
         self.rollout += 1
         self.collisions_total += st["collisions"]
         self.violation_steps_total += int(round(st["violation_rate"] * st["steps"])) if st["steps"] else 0
@@ -559,11 +584,10 @@ def train(
             raise ValueError(f"--resume: configuration differs from {old}: {diff}")
     elif run_dir.exists() and any((run_dir / f).exists() for f in ("config.yaml", "model.zip", "checkpoints")):
         raise FileExistsError(f"{run_dir} already holds a run; pass resume=True (--resume) or another run_dir")
+    venv = _build_venv(cfg)  # first: a configuration that cannot build its envs leaves no run behind
     run_dir.mkdir(parents=True, exist_ok=True)
     _atomic_write_text(run_dir / "config.yaml", yaml.safe_dump(cfg_dict, sort_keys=False))
     _atomic_write_text(run_dir / "versions.json", json.dumps(package_versions(), indent=2) + "\n")
-
-    venv = _build_venv(cfg)
     vecnorm = None
     if ckpt is not None:
         path, steps = ckpt

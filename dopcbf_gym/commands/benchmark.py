@@ -245,10 +245,14 @@ def training_log_totals(policies_dir: Path, seeds) -> dict[str, dict[str, Any]]:
                     "filter": f,
                     "seed": sd,
                     "timesteps": int(log["timesteps"][-1]),
-                    "violation_steps_total": int(log["violation_steps_total"][-1]),
-                    "collisions_total": int(log["collisions_total"][-1]),
+                    "violation_steps_total": _int_or_nan(log["violation_steps_total"][-1]),
+                    "collisions_total": _int_or_nan(log["collisions_total"][-1]),
                 }
     return out
+
+
+def _int_or_nan(x: float):
+    return int(x) if math.isfinite(x) else math.nan
 
 
 def claims(heldout: dict[str, Any], train_totals: dict[str, Any], n_roads: int) -> list[dict[str, Any]]:

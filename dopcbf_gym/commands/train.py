@@ -80,8 +80,17 @@ def run(args: argparse.Namespace) -> int:
         "run_dir": str(res.run_dir),
         "timesteps": int(res.model.num_timesteps),
         "steps_per_s": round(res.steps_per_s, 1),
-        "violation_steps_total": int(log["violation_steps_total"][-1]) if len(log["timesteps"]) else 0,
-        "collisions_total": int(log["collisions_total"][-1]) if len(log["timesteps"]) else 0,
+        # NaN (null) when the env does not report a quantity
+        "violation_steps_total": _last(log["violation_steps_total"]),
+        "collisions_total": _last(log["collisions_total"]),
     }
     print(json.dumps(summary))
     return 0
+
+
+def _last(col) -> int | None:
+    import math
+
+    if not len(col) or not math.isfinite(col[-1]):
+        return None
+    return int(col[-1])
