@@ -844,8 +844,20 @@ def copy_run_for_shipping(run_dir: str | os.PathLike, dest: str | os.PathLike) -
     model = PPO.load(str(src / "model.zip"), device="cpu")
     pol = model.policy
     pol.optimizer = pol.optimizer_class(pol.parameters(), lr=model.lr_schedule(1.0), **pol.optimizer_kwargs)
-    _atomic_save(model.save, dst / "model.zip", ".zip")
+    _atomic_save(lambda p: _save_deflated(model, p), dst / "model.zip", ".zip")
     return dst
+
+
+def _save_deflated(model, path: str) -> None:
+    """``model.save`` and then recompress the archive (SB3 stores it uncompressed)."""
+    import io
+    import zipfile
+
+    buf = io.BytesIO()
+    model.save(buf)
+    with zipfile.ZipFile(io.BytesIO(buf.getvalue())) as zin, zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as zout:
+        for item in zin.infolist():
+            zout.writestr(item.filename, zin.read(item.filename))
 
 
 # ---------------------------------------------------------------------------------------

@@ -332,11 +332,12 @@ def _plots(out: Path, policies_dir: Path, seeds, heldout, rows) -> list[str]:
         x = logs[0]["timesteps"][:n]
         for ax, key in zip(axes, ("ep_return_mean", "violation_rate"), strict=True):
             y = np.vstack([lg[key][:n] for lg in logs])
-            with np.errstate(all="ignore"):
-                m = np.nanmean(y, axis=0) if np.isfinite(y).any() else y[0]
-            ok = np.isfinite(m)
-            ax.plot(x[ok], m[ok], label=names[f])
-            ax.fill_between(x[ok], np.nanmin(y, 0)[ok], np.nanmax(y, 0)[ok], alpha=0.2)
+            ok = np.isfinite(y).any(axis=0)  # rollouts in which some seed finished an episode
+            if not ok.any():
+                continue
+            yk = y[:, ok]
+            ax.plot(x[ok], np.nanmean(yk, axis=0), label=names[f])
+            ax.fill_between(x[ok], np.nanmin(yk, 0), np.nanmax(yk, 0), alpha=0.2)
     axes[0].set(xlabel="env steps", ylabel="episode return (mean per rollout)", title="return during training")
     axes[1].set(xlabel="env steps", ylabel="share of steps with h_true < 0", title="violations during training")
     for ax in axes:
@@ -362,6 +363,8 @@ def _plots(out: Path, policies_dir: Path, seeds, heldout, rows) -> list[str]:
         ax.set_xticks(range(len(present)))
         ax.set_xticklabels([r.key for r in present], rotation=30, ha="right")
         ax.set_title(title)
+        if key == "rms_jerk" and (m > 0).all():
+            ax.set_yscale("log")  # random agents jerk ~100x more than the others
         ax.grid(alpha=0.3, axis="y")
     fig.suptitle("held-out roads: mean and 95 % interval over seeds")
     fig.tight_layout()
@@ -502,7 +505,8 @@ def run(args: argparse.Namespace) -> int:
             for c in checks
         ],
         "",
-        f"Policies: `{policies_dir.name if not args.retrain else policies_dir}`; env kwargs {env_kwargs or '{}'}; "
+        f"Policies: {'freshly trained in `' + str(policies_dir) + '`' if args.retrain else ('the shipped ones' if not args.policies else '`' + str(policies_dir) + '`')}; "
+        f"env kwargs {env_kwargs or '{}'}; "
         f"road seeds {heldout[0]}..{heldout[-1]} (training seeds are < {rl.EVAL_SEED_BASE}). "
         f"Metrics: `dopcbf_gym.metrics` (violation: `h_true < 0`; RMS jerk after 5 s).",
     ]

@@ -1,0 +1,31 @@
+filter: none
+seed: 0
+timesteps: 100000
+n_envs: 4
+engine: scalar
+intervention_penalty: 0.0
+checkpoint_freq: 20000
+env_id: dopcbf_gym/GradedACC-v0
+hyperparams_file: /work/wt-rl/dopcbf_gym/hyperparams/ppo.yml
+hyperparams:
+  policy: MlpPolicy
+  normalize: true
+  normalize_kwargs:
+    norm_obs: true
+    norm_reward: false
+  n_steps: 512
+  batch_size: 256
+  n_epochs: 10
+  gamma: 0.99
+  gae_lambda: 0.95
+  learning_rate: 0.0003
+  clip_range: 0.2
+  ent_coef: 0.0
+  vf_coef: 0.5
+  max_grad_norm: 0.5
+  policy_kwargs:
+    net_arch:
+    - 32
+    - 32
+env_kwargs: {}
+gains: null
