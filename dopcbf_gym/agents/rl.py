@@ -579,7 +579,12 @@ def train(
             raise FileNotFoundError(f"--resume: {run_dir} has no config.yaml (not a run directory)")
         with open(old) as fh:
             prev = yaml.safe_load(fh)
-        diff = {k: (prev.get(k), v) for k, v in cfg_dict.items() if k != "timesteps" and prev.get(k) != v}
+        # the hyperparameter values are compared; the file's location and the total may change
+        diff = {
+            k: (prev.get(k), v)
+            for k, v in cfg_dict.items()
+            if k not in ("timesteps", "hyperparams_file") and prev.get(k) != v
+        }
         if diff:
             raise ValueError(f"--resume: configuration differs from {old}: {diff}")
     elif run_dir.exists() and any((run_dir / f).exists() for f in ("config.yaml", "model.zip", "checkpoints")):
