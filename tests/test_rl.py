@@ -405,3 +405,34 @@ def test_benchmark_nominal_row_uses_the_filter_estimate_or_is_skipped_with_a_not
     assert bm.run(p.parse_args([*base, "--out", str(tmp_path / "b"), "--policies", str(tmp_path)])) == 0
     table = (tmp_path / "b" / "table.md").read_text()
     assert "| nominal CLF-QP + DOp-CBF | skipped |" in table and "row skipped" in table
+
+
+def test_benchmark_plots_from_the_shipped_training_logs(tmp_path):
+    d = rl.shipped_policies_dir()
+    fake = {
+        r.key: {"ci95": {"violation_episodes_pct": (1.0, 0.5, 1.5), "rms_jerk": (0.3, 0.2, 0.4)}}
+        for r in bm.ROWS
+        if r.agent != "nominal"
+    }
+    written = bm._plots(tmp_path, d, bm.TRAIN_SEEDS, fake, bm.ROWS)
+    assert written == ["learning_curves.png", "bars.png"]
+    for f in written:
+        assert (tmp_path / f).stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_benchmark_retrain_trains_then_evaluates(tmp_path):
+    p = argparse.ArgumentParser()
+    bm.configure(p)
+    args = ["--retrain", "--timesteps", "2048", "--seeds", "0", "--roads", "3", "--workers", "2", "--no-plots"]
+    args += ["--rows", "ppo_none", "ppo_dopcbf", "ppo_docbf", "--out", str(tmp_path)]
+    assert bm.run(p.parse_args(args)) == 0
+    for f in bm.TRAIN_FILTERS:
+        assert rl.run_complete(tmp_path / "runs" / bm.policy_name(f, 0), 2048)
+    res = json.loads((tmp_path / "results.json").read_text())
+    assert res["heldout"]["ppo_dopcbf"]["pooled"]["collisions"] == 0
+    assert res["training"]["ppo_dopcbf_s0"]["violation_steps_total"] == 0
+    # a second call finds the finished runs and does not train again
+    before = (tmp_path / "runs" / "ppo_none_s0" / "model.zip").stat().st_mtime_ns
+    assert bm.run(p.parse_args(args)) == 0
+    assert (tmp_path / "runs" / "ppo_none_s0" / "model.zip").stat().st_mtime_ns == before
