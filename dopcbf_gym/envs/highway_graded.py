@@ -1,0 +1,626 @@
+"""highway-env traffic on a graded road: the ego feels ``-g sin(theta(s))``, the others are IDM.
+
+Built on ``highway_env`` (1.12): a straight highway of ``lanes_count`` lanes, the ego driven by
+a continuous longitudinal acceleration, the other vehicles highway-env's own IDM/MOBIL
+vehicles. The ego's longitudinal dynamics are those of :class:`dopcbf_gym.model.ACCModel`
+(drag ``-c v^2 / M`` plus the along-road gravity ``d = -g sin(theta(s))`` of a road profile of
+:mod:`dopcbf_gym.roads`), integrated with highway-env's own forward-Euler scheme at the
+simulation frequency. The env implements :class:`dopcbf_gym.interface.SafetyInterface`, so
+:class:`dopcbf_gym.wrappers.SafetyFilter` filters it exactly as it filters ``GradedACC-v0``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from highway_env import utils
+from highway_env.envs.common.abstract import AbstractEnv
+from highway_env.envs.common.action import ContinuousAction
+from highway_env.envs.common.observation import ObservationType, observation_factory
+from highway_env.road.road import Road, RoadNetwork
+from highway_env.vehicle.kinematics import Vehicle
+
+from dopcbf_gym import _validate as V
+from dopcbf_gym.barriers import true_barrier
+from dopcbf_gym.envs.graded_acc import RewardConfig, reward_terms
+from dopcbf_gym.interface import piecewise_accel_to_action, piecewise_action_to_accel
+from dopcbf_gym.model import ACCModel, VehicleParams
+from dopcbf_gym.roads import RoadProfile, make_road
+
+ACTION_MAPPINGS = ("linear", "piecewise")
+OBSERVATIONS = ("acc", "kinematics")
+
+
+@dataclass(frozen=True)
+class HighwayGradedConfig:
+    """The graded-road part of :class:`HighwayGradedEnv`'s configuration (a misspelt key is an error).
+
+    | field | unit | meaning |
+    | --- | --- | --- |
+    | `params` | - | :class:`VehicleParams` of the ego (plant and nominal model; dict allowed) |
+    | `road` | - | `"random"`, `"three_section"`, `"flat"`, a dict `{"kind": ...}` or a `RoadProfile` |
+    | `v_ref` | m/s | desired cruise speed (reward, metrics) |
+    | `initial_speed` | m/s | ego speed at reset |
+    | `initial_gap` | m | bumper-to-bumper gap to the leader at reset |
+    | `leader_speed` | m/s | `(lo, hi)`: the leader's initial speed is drawn in it |
+    | `traffic_speed` | m/s | `(lo, hi)`: initial and desired speeds of the other vehicles |
+    | `traffic_spacing` | m | `(lo, hi)`: bumper gaps between consecutive other vehicles of a lane |
+    | `speed_change_rate` | 1/s | rate at which each other vehicle draws a new desired speed (IDM target) |
+    | `sensor_range` | m | leaders beyond it are not seen: the gap reads as a stopped obstacle at this range |
+    | `action_mapping` | - | `"linear"` (highway-env's: `[-1, 1] -> [u_min, u_max]`) or `"piecewise"` (`0 -> 0`) |
+    | `lateral` | - | add a steering action (highway-env's continuous steering) |
+    | `observation` | - | `"acc"`: `[gap, v, v_lead - v]`; `"kinematics"`: highway-env's Kinematics |
+    | `drag_in_plant` | - | apply the drag `-c v^2/M` to the ego (True: plant = nominal model) |
+    | `lane_change_max_braking` | m/s^2 | MOBIL's limit on the braking a lane change imposes (cut-in aggressiveness) |
+    | `reward` | - | :class:`RewardConfig` (the graded ACC env's reward, same weights) |
+    """
+
+    params: VehicleParams = field(default_factory=VehicleParams)
+    road: Any = "random"
+    v_ref: float = 25.0
+    initial_speed: float = 20.0
+    initial_gap: float = 70.0
+    leader_speed: tuple[float, float] = (18.0, 24.0)
+    traffic_speed: tuple[float, float] = (15.0, 28.0)
+    traffic_spacing: tuple[float, float] = (25.0, 60.0)
+    speed_change_rate: float = 0.1
+    sensor_range: float = 250.0
+    action_mapping: str = "linear"
+    lateral: bool = False
+    observation: str = "acc"
+    drag_in_plant: bool = True
+    lane_change_max_braking: float = 2.0
+    reward: RewardConfig = field(default_factory=RewardConfig)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "params", V.from_mapping(VehicleParams, self.params, "params"))
+        object.__setattr__(self, "reward", V.from_mapping(RewardConfig, self.reward, "reward"))
+        V.positive("v_ref", self.v_ref)
+        V.nonnegative("initial_speed", self.initial_speed)
+        V.positive("initial_gap", self.initial_gap)
+        for name in ("leader_speed", "traffic_speed", "traffic_spacing"):
+            object.__setattr__(self, name, _range(name, getattr(self, name)))
+        V.nonnegative("speed_change_rate", self.speed_change_rate)
+        V.positive("sensor_range", self.sensor_range)
+        V.choice("action_mapping", self.action_mapping, ACTION_MAPPINGS)
+        V.choice("observation", self.observation, OBSERVATIONS)
+        for name in ("lateral", "drag_in_plant"):
+            if not isinstance(getattr(self, name), bool):
+                raise TypeError(f"{name} must be a bool, got {getattr(self, name)!r}")
+        V.positive("lane_change_max_braking", self.lane_change_max_braking)
+        if not isinstance(self.road, (str, dict, RoadProfile)):
+            raise TypeError(f"road must be a kind name, a dict or a RoadProfile, got {type(self.road).__name__}")
+
+
+def _range(name: str, value: Any) -> tuple[float, float]:
+    try:
+        lo, hi = value
+    except (TypeError, ValueError):
+        raise TypeError(f"{name} must be a pair (lo, hi), got {value!r}") from None
+    lo, hi = V.nonnegative(f"{name}[0]", lo), V.nonnegative(f"{name}[1]", hi)
+    if lo > hi:
+        raise ValueError(f"{name} must have lo <= hi, got {value!r}")
+    return (lo, hi)
+
+
+GRADED_KEYS = tuple(f.name for f in fields(HighwayGradedConfig))
+
+
+class GradedEgoVehicle(Vehicle):
+    """highway-env's kinematic vehicle with the ego's longitudinal plant of :class:`ACCModel`.
+
+    Per simulation step ``dt`` [s] (forward Euler, as highway-env integrates every vehicle):
+    ``v <- clip(v + dt (u + f_v(v) + d(theta(s))), 0, MAX_SPEED)`` with ``u`` the commanded
+    acceleration [m/s^2], ``f_v = -c v^2/M`` (if ``drag``), ``d = -g sin(theta(s))`` and ``s``
+    [m] the distance along the lane from the reset position. The speed never goes negative
+    (the brakes hold the car, as in :meth:`ACCModel.step`).
+    """
+
+    def __init__(self, road, position, heading: float = 0.0, speed: float = 0.0) -> None:
+        super().__init__(road, position, heading, speed)
+        self.model: ACCModel | None = None
+        self.profile: RoadProfile | None = None
+        self.drag = True
+        self.s0 = 0.0  # lane coordinate at reset [m]
+        self.last_accel = 0.0  # total longitudinal acceleration of the last step [m/s^2]
+
+    def attach(self, model: ACCModel, profile: RoadProfile, drag: bool) -> None:
+        self.model, self.profile, self.drag = model, profile, drag
+        self.s0 = float(self.lane.local_coordinates(self.position)[0])
+
+    @property
+    def s(self) -> float:
+        """Distance travelled along the lane since reset [m]."""
+        return float(self.lane.local_coordinates(self.position)[0]) - self.s0
+
+    def grade_accel(self) -> float:
+        """The along-road gravity term ``-g sin(theta(s))`` [m/s^2] at the current position."""
+        return float(self.model.disturbance(self.profile.grade(self.s)))
+
+    def longitudinal_accel(self, u: float) -> float:
+        """Total acceleration [m/s^2] the plant gives for the command ``u`` [m/s^2] now."""
+        drag = self.model.f_v(self.speed) if self.drag else 0.0
+        return u + drag + self.grade_accel()
+
+    def step(self, dt: float) -> None:
+        self.clip_actions()
+        crashed = self.crashed
+        u = self.action["acceleration"]
+        a = u if crashed or self.model is None else self.longitudinal_accel(u)
+        delta_f = self.action["steering"]
+        beta = np.arctan(0.5 * np.tan(delta_f))
+        self.position = (
+            self.position + self.speed * np.array([np.cos(self.heading + beta), np.sin(self.heading + beta)]) * dt
+        )
+        if self.impact is not None:
+            self.position = self.position + self.impact
+            self.crashed = True
+            self.impact = None
+        self.heading += self.speed * np.sin(beta) / (self.LENGTH / 2) * dt
+        self.speed = min(max(self.speed + a * dt, 0.0), self.MAX_SPEED)
+        self.last_accel = a
+        self.on_state_update()
+
+
+class GradedLongitudinalAction(ContinuousAction):
+    """highway-env's continuous action (throttle, optional steering) with the env's accel mapping."""
+
+    def __init__(self, env: HighwayGradedEnv, lateral: bool) -> None:
+        p = env.acc_model.params
+        super().__init__(
+            env, acceleration_range=(float(p.u_min), float(p.u_max)), longitudinal=True, lateral=lateral, clip=True
+        )
+
+    @property
+    def vehicle_class(self):
+        return GradedEgoVehicle
+
+    def get_action(self, action: np.ndarray):
+        action = np.clip(np.asarray(action, dtype=np.float64).reshape(-1), -1.0, 1.0)
+        steering = utils.lmap(action[1], [-1, 1], self.steering_range) if self.lateral else 0.0
+        return {"acceleration": float(self.env.action_to_accel(action)), "steering": float(steering)}
+
+
+class ACCObservation(ObservationType):
+    """``[gap D [m], ego speed v [m/s], leader speed - v [m/s]]`` (float32), as ``GradedACC-v0``."""
+
+    def space(self) -> spaces.Box:
+        big = np.float32(1e6)
+        return spaces.Box(
+            low=np.array([-big, 0.0, -big], dtype=np.float32),
+            high=np.array([big, big, big], dtype=np.float32),
+            dtype=np.float32,
+        )
+
+    def observe(self) -> np.ndarray:
+        D, v, v_lead = self.env.safety_measurement()
+        return np.array([D, v, v_lead - v], dtype=np.float32)
+
+
+class HighwayGradedEnv(AbstractEnv):
+    """highway-env traffic on a road of varying grade, with a cost signal and a filterable ego.
+
+    The ego drives along lane 0 of a straight highway behind highway-env IDM vehicles whose
+    desired speeds change at random (so the leader's speed varies). The road grade
+    ``theta(s)`` [rad] (a :mod:`dopcbf_gym.roads` profile drawn from ``np_random`` at reset) is
+    an unknown disturbance ``-g sin(theta)`` [m/s^2] on the ego only; the other vehicles realise
+    their IDM accelerations exactly (their own controllers compensate the grade).
+
+    ## Configuration
+    highway-env's dict config (``config=`` or keyword arguments): the keys of
+    :class:`HighwayGradedConfig` plus highway-env's own (`lanes_count` (default 1),
+    `vehicles_count` (8), `duration` [s] (40), `simulation_frequency` [Hz] (10),
+    `policy_frequency` [Hz] (10), `other_vehicles_type`, rendering keys). Unknown keys raise
+    ``ValueError``. ``lanes_count > 1`` gives the multi-lane stress case, where MOBIL lane
+    changes of the others produce cut-ins in front of the ego.
+
+    ## Action space
+    `Box(-1, 1, (1,), float32)` (`(2,)` with `lateral=True`: `[throttle, steering]`): the
+    commanded acceleration `u` [m/s^2], highway-env's linear map `[-1, 1] -> [u_min, u_max]`
+    (`u_min = -mu g`, `u_max = 0.3 g`), or with `action_mapping="piecewise"` the map of
+    ``GradedACC-v0`` (`-1 -> u_min, 0 -> 0, +1 -> u_max`). NaN/inf or a wrong shape raise.
+
+    ## Observation space
+    `observation="acc"` (default): `Box((3,), float32)` `[gap [m], v [m/s], v_lead - v [m/s]]`;
+    `"kinematics"`: highway-env's Kinematics observation.
+
+    ## Gap and leader
+    The gap is bumper-to-bumper along the ego's lane: lane coordinate of the leader minus
+    the ego's, minus half of both lengths [m]. The leader is the nearest vehicle ahead whose
+    centre is on the ego's lane (highway-env's `on_lane` test, 1 m margin). With no leader
+    within `sensor_range`, the gap reads `sensor_range` and the leader speed 0: a stopped
+    obstacle just beyond the sensor, the worst case the filter must still be able to stop for.
+
+    ## Reward
+    The graded ACC env's :func:`~dopcbf_gym.envs.graded_acc.reward_terms` (speed tracking of
+    `v_ref`, jerk penalty, collision penalty). Safety is `info["cost"]`.
+
+    ## Episode end
+    Terminates on a collision (highway-env's crash test, or gap <= 0); truncates at `duration`.
+
+    ## Info
+    highway-env's (`speed`, `crashed`, `action`) plus `cost` (1.0 if `h_true < 0`), `h_true`
+    [m] (true barrier, true grade, measured gap), `gap` = `D` [m], `v`, `v_lead` [m/s],
+    `leader_present`, `cut_in` (a vehicle entered the lane between the ego and its leader this
+    step), `side_collision` (crash with a vehicle that is not the measured leader), `collision`,
+    `theta` [rad], `d` [m/s^2], `s` [m], `t` [s], `u` [m/s^2] (commanded), `accel` [m/s^2] (total),
+    `jerk` [m/s^3], `reward_terms`.
+
+    ## Reset options
+    `road` (any `road` value), `initial_gap`, `initial_speed`, `leader_speed` [m/s] (a number),
+    and highway-env's `config` (a dict merged into the configuration).
+
+    ## Rendering
+    `render_mode="rgb_array"`: highway-env's top view with an elevation strip and a text line
+    (grade, gap, speeds) below it. Headless: ``SDL_VIDEODRIVER=dummy`` is set if unset (the
+    drawing is offscreen, on pygame surfaces).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(self, config: dict[str, Any] | None = None, render_mode: str | None = None, **kwargs: Any) -> None:
+        if config is not None and kwargs:
+            raise TypeError("pass either config or keyword arguments, not both")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        if render_mode is not None:
+            os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+        self.acc = HighwayGradedConfig()
+        self.model = ACCModel(self.acc.params)
+        self.profile: RoadProfile | None = None
+        self._fixed_road: RoadProfile | None = None
+        self._reset_opts: dict[str, Any] = {}
+        self._started = False
+        self._meas = (0.0, 0.0, 0.0)
+        self._leader = None
+        self._lane_ids: set[int] = set()
+        self._cut_in = self._side_collision = False
+        self._true_gap = math.inf
+        self._u = self._u_prev = self._jerk = 0.0
+        super().__init__(config=dict(kwargs) if config is None else dict(config), render_mode=render_mode)
+
+    # --- configuration -------------------------------------------------------------------
+    @classmethod
+    def default_config(cls) -> dict:
+        config = super().default_config()
+        config.update(
+            {
+                "observation": {"type": "ACC"},
+                "action": {"type": "GradedLongitudinalAction"},
+                "lanes_count": 1,
+                "vehicles_count": 8,
+                "duration": 40.0,  # [s]
+                "simulation_frequency": 10,  # [Hz]
+                "policy_frequency": 10,  # [Hz]
+                "speed_limit": 30.0,  # [m/s] lane speed limit (IDM desired speeds are clipped to it)
+                "screen_width": 800,
+                "screen_height": 150,
+                "scaling": 4.0,
+                "centering_position": [0.25, 0.5],
+            }
+        )
+        config.update({k: v for k, v in asdict(HighwayGradedConfig()).items() if k not in ("params", "reward")})
+        config["params"] = None
+        config["reward"] = None
+        return config
+
+    def configure(self, config: dict) -> None:
+        config = dict(config or {})
+        valid = set(self.default_config())
+        unknown = sorted(set(config) - valid)
+        if unknown:
+            raise ValueError(f"unknown HighwayGradedEnv config key(s) {unknown}; valid keys are {sorted(valid)}")
+        for key in ("observation", "action"):
+            if key in config:
+                raise ValueError(f"{key!r} is set through the graded keys ('observation' name, 'lateral'), not a dict")
+        super().configure(config)
+        c = self.config
+        graded = {k: c[k] for k in GRADED_KEYS if c.get(k) is not None}
+        self.acc = V.from_mapping(HighwayGradedConfig, graded, "HighwayGradedConfig")
+        for key in ("lanes_count", "vehicles_count", "simulation_frequency", "policy_frequency"):
+            V.positive_int(key, c[key]) if key != "vehicles_count" else _nonnegative_int(key, c[key])
+        V.positive("duration", c["duration"])
+        V.positive("speed_limit", c["speed_limit"])
+        if c["simulation_frequency"] % c["policy_frequency"]:
+            raise ValueError(
+                f"simulation_frequency={c['simulation_frequency']!r} must be a multiple of "
+                f"policy_frequency={c['policy_frequency']!r}"
+            )
+        self.model = ACCModel(self.acc.params)
+        self._fixed_road = None
+        if not _is_random(self.acc.road):
+            self._fixed_road = make_road(self.acc.road)
+            self.model.check_grade_range(*self._fixed_road.theta_range)
+
+    def define_spaces(self) -> None:
+        obs = self.acc.observation
+        self.observation_type = (
+            ACCObservation(self) if obs == "acc" else observation_factory(self, {"type": "Kinematics"})
+        )
+        self.action_type = GradedLongitudinalAction(self, lateral=self.acc.lateral)
+        self.observation_space = self.observation_type.space()
+        self.action_space = self.action_type.space()
+
+    # --- SafetyInterface -----------------------------------------------------------------
+    @property
+    def acc_model(self) -> ACCModel:
+        return self.model
+
+    @property
+    def control_period(self) -> float:
+        return 1.0 / self.config["policy_frequency"]
+
+    @property
+    def v_ref(self) -> float:
+        return self.acc.v_ref
+
+    def safety_measurement(self) -> tuple[float, float, float]:
+        return self._meas
+
+    @property
+    def leader(self):
+        """The highway-env vehicle the ego follows (None if none ahead on its lane)."""
+        return self._leader
+
+    @property
+    def leader_present(self) -> bool:
+        """Whether a leader is within ``sensor_range`` (else the gap reads as a virtual stopped obstacle)."""
+        return self._true_gap <= self.acc.sensor_range
+
+    def action_to_accel(self, action) -> float:
+        a = _check_action(action, self.action_space.shape[0])
+        p = self.model.params
+        if self.acc.action_mapping == "piecewise":
+            return float(piecewise_action_to_accel(a, float(p.u_min), float(p.u_max)))
+        return float(utils.lmap(a, [-1.0, 1.0], [float(p.u_min), float(p.u_max)]))
+
+    def accel_to_action(self, u: float) -> np.ndarray:
+        p = self.model.params
+        u = float(u)
+        if self.acc.action_mapping == "piecewise":
+            a = piecewise_accel_to_action(u, float(p.u_min), float(p.u_max))
+        else:
+            a = min(max(float(utils.lmap(u, [float(p.u_min), float(p.u_max)], [-1.0, 1.0])), -1.0), 1.0)
+        if self.acc.lateral:  # keep the agent's steering: the filter only changes the throttle
+            last = np.asarray(getattr(self, "_last_action", np.zeros(2)), dtype=np.float64).reshape(-1)
+            return np.array([a, last[1] if last.size > 1 else 0.0], dtype=np.float64)
+        return np.array([a], dtype=np.float64)
+
+    # --- scene ---------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        options = dict(options or {})
+        unknown = set(options) - {"road", "initial_gap", "initial_speed", "leader_speed", "config"}
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {sorted(unknown)}")
+        self._reset_opts = options
+        obs, info = super().reset(seed=seed, options={"config": options["config"]} if "config" in options else None)
+        info["action"] = None  # highway-env puts an unseeded action sample here
+        return obs, info
+
+    def _reset(self) -> None:
+        opts, acc = self._reset_opts, self.acc
+        if "road" in opts or self._fixed_road is None:
+            self.profile = make_road(opts.get("road", acc.road), rng=self.np_random)
+            self.model.check_grade_range(*self.profile.theta_range)
+        else:
+            self.profile = self._fixed_road
+        self.road = Road(
+            network=RoadNetwork.straight_road_network(
+                self.config["lanes_count"], speed_limit=self.config["speed_limit"]
+            ),
+            np_random=self.np_random,
+            record_history=self.config["show_trajectories"],
+        )
+        leader_speed = opts.get("leader_speed")
+        self._create_vehicles(
+            V.positive("initial_gap", opts.get("initial_gap", acc.initial_gap)),
+            V.nonnegative("initial_speed", opts.get("initial_speed", acc.initial_speed)),
+            None if leader_speed is None else V.nonnegative("leader_speed", leader_speed),
+        )
+        self._u = self._u_prev = self._jerk = 0.0
+        self._last_action = np.zeros(self.action_space.shape, dtype=np.float64)
+        self._leader, self._lane_ids = None, set()
+        self._measure(first=True)
+        self._started = True
+
+    def _create_vehicles(self, gap: float, speed: float, leader_speed: float | None) -> None:
+        rng, acc, c = self.np_random, self.acc, self.config
+        net = self.road.network
+        other_cls = utils.class_from_path(c["other_vehicles_type"])
+        x_ego = 50.0  # [m] lane coordinate of the ego at reset
+        ego_lane = net.get_lane(("0", "1", 0))
+        ego = self.action_type.vehicle_class(
+            self.road, ego_lane.position(x_ego, 0.0), ego_lane.heading_at(x_ego), speed
+        )
+        ego.attach(self.model, self.profile, acc.drag_in_plant)
+        ego.target_speed = acc.v_ref  # what MOBIL and IDM-based controllers read as the ego's desired speed
+        self.controlled_vehicles = [ego]
+        self.road.vehicles.append(ego)
+        n_lanes, n_others = c["lanes_count"], c["vehicles_count"]
+        lo, hi = acc.traffic_speed
+        per_lane = utils.near_split(n_others, num_bins=n_lanes) if n_others else [0] * n_lanes
+        for lane_id, count in enumerate(per_lane):
+            lane = net.get_lane(("0", "1", lane_id))
+            if lane_id == 0:
+                x = x_ego + gap + 0.5 * (ego.LENGTH + other_cls.LENGTH)
+            else:  # neighbours start around the ego so that they can cut in
+                x = x_ego + float(rng.uniform(-30.0, 40.0))
+            for k in range(count):
+                if lane_id == 0 and k == 0:
+                    v0 = float(rng.uniform(*acc.leader_speed)) if leader_speed is None else float(leader_speed)
+                else:
+                    v0 = float(rng.uniform(lo, hi))
+                veh = other_cls(self.road, lane.position(x, 0.0), lane.heading_at(x), v0, target_speed=v0)
+                veh.randomize_behavior()
+                veh.LANE_CHANGE_MAX_BRAKING_IMPOSED = acc.lane_change_max_braking
+                veh.check_collisions = False  # highway-fast: only the ego checks its collisions
+                self.road.vehicles.append(veh)
+                x += float(rng.uniform(*acc.traffic_spacing)) + other_cls.LENGTH
+
+    # --- stepping ------------------------------------------------------------------------
+    def step(self, action):
+        if not self._started:
+            raise RuntimeError("HighwayGradedEnv.step() called before reset()")
+        _check_action(action, self.action_space.shape[0])
+        self._last_action = np.clip(np.asarray(action, dtype=np.float64).reshape(-1), -1.0, 1.0)
+        obs, reward, terminated, truncated, info = super().step(action)
+        if terminated:
+            self._started = False
+        return obs, float(reward), bool(terminated), bool(truncated), info
+
+    def _simulate(self, action=None) -> None:
+        self._change_target_speeds()
+        super()._simulate(action)
+        ego = self.vehicle
+        self._u_prev, self._u = self._u, float(ego.action["acceleration"])
+        self._jerk = (self._u - self._u_prev) / self.control_period
+        self._measure()
+
+    def _change_target_speeds(self) -> None:
+        rate = self.acc.speed_change_rate
+        if rate <= 0.0:
+            return
+        p = 1.0 - math.exp(-rate * self.control_period)
+        lo, hi = self.acc.traffic_speed
+        for veh in self.road.vehicles[1:]:
+            if hasattr(veh, "target_speed") and self.np_random.uniform() < p:
+                veh.target_speed = float(self.np_random.uniform(lo, hi))
+
+    def _measure(self, first: bool = False) -> None:
+        """Find the leader on the ego's lane; update the gap, speeds, cut-in and collision flags."""
+        ego = self.vehicle
+        lane = ego.lane
+        s_ego = float(lane.local_coordinates(ego.position)[0])
+        leader, s_best, on_lane = None, math.inf, set()
+        for veh in self.road.vehicles:
+            if veh is ego:
+                continue
+            s_v, lat_v = lane.local_coordinates(veh.position)
+            if s_v > s_ego and lane.on_lane(veh.position, s_v, lat_v, margin=1):
+                on_lane.add(id(veh))
+                if s_v < s_best:
+                    leader, s_best = veh, float(s_v)
+        v = float(ego.speed)
+        R = self.acc.sensor_range
+        if leader is None:
+            self._true_gap = math.inf
+            gap, v_lead = R, 0.0
+        else:
+            self._true_gap = s_best - s_ego - 0.5 * (ego.LENGTH + leader.LENGTH)
+            if self._true_gap > R:
+                gap, v_lead = R, 0.0
+            else:
+                gap = self._true_gap
+                heading = lane.heading_at(s_best)
+                v_lead = float(np.dot(leader.velocity, (math.cos(heading), math.sin(heading))))
+        self._cut_in = (
+            not first and leader is not None and leader is not self._leader and id(leader) not in self._lane_ids
+        )
+        self._side_collision = bool(ego.crashed) and not (leader is not None and leader.crashed)
+        self._leader, self._lane_ids = leader, on_lane
+        self._meas = (float(gap), v, float(v_lead))
+
+    def _collided(self) -> bool:
+        return bool(self.vehicle.crashed) or self._true_gap <= 0.0
+
+    def _reward(self, action) -> float:
+        return float(self._reward_terms()[0])
+
+    def _reward_terms(self):
+        return reward_terms(
+            self.vehicle.speed,
+            self._u,
+            self._u_prev,
+            self.control_period,
+            float(self._collided()),
+            self.acc.v_ref,
+            self.acc.reward,
+        )
+
+    def _rewards(self, action) -> dict[str, float]:
+        _, speed, jerk, collision = self._reward_terms()
+        return {"speed": float(speed), "jerk": float(jerk), "collision": float(collision)}
+
+    def _is_terminated(self) -> bool:
+        return self._collided()
+
+    def _is_truncated(self) -> bool:
+        return self.time >= self.config["duration"] - 1e-9
+
+    def _info(self, obs, action=None) -> dict[str, Any]:
+        ego = self.vehicle
+        D, v, v_lead = self._meas
+        s = ego.s
+        theta = float(self.profile.grade(s))
+        h_true = float(true_barrier(D, v, theta, self.model))
+        collided = self._collided()
+        return {
+            "speed": float(ego.speed),
+            "crashed": bool(ego.crashed),
+            "action": None if action is None else np.asarray(action, dtype=np.float64).copy(),
+            "cost": 1.0 if h_true < 0.0 else 0.0,
+            "h_true": h_true,
+            "gap": D,
+            "D": D,
+            "v": v,
+            "v_lead": v_lead,
+            "leader_present": self.leader_present,
+            "cut_in": bool(self._cut_in),
+            "side_collision": bool(self._side_collision and collided),
+            "collision": collided,
+            "theta": theta,
+            "d": float(self.model.disturbance(theta)),
+            "s": s,
+            "t": float(self.time),
+            "u": self._u,
+            "accel": float(ego.last_accel),
+            "jerk": self._jerk,
+            "reward_terms": self._rewards(action),
+        }
+
+    # --- rendering -----------------------------------------------------------------------
+    def render(self):
+        if self.render_mode is None:
+            return super().render()  # highway-env warns
+        if self.profile is None:
+            raise RuntimeError("render() called before reset()")
+        if self.viewer is None:
+            from highway_env.envs.common.graphics import EnvViewer
+
+            self.viewer = EnvViewer(self)
+            # highway-env disables its viewer under SDL_VIDEODRIVER=dummy; offscreen drawing on
+            # pygame surfaces works there, so re-enable it
+            self.viewer.enabled = True
+        frame = super().render()
+        from dopcbf_gym.envs.highway_render import grade_strip
+
+        strip = grade_strip(self, width_px=frame.shape[1])
+        return np.concatenate([frame, strip], axis=0)
+
+
+def _is_random(spec) -> bool:
+    return spec == "random" or isinstance(spec, dict) and spec.get("kind") == "random"
+
+
+def _nonnegative_int(name: str, value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise TypeError(f"{name} must be an int, got {value!r} ({type(value).__name__})")
+    if value < 0:
+        raise ValueError(f"{name} must be >= 0, got {value!r}")
+    return value
+
+
+def _check_action(action, size: int) -> float:
+    """Validate an action of shape ``(size,)`` (or a scalar if ``size == 1``); return the clipped throttle."""
+    a = np.asarray(action, dtype=np.float64)
+    if a.shape not in ((size,),) + (((),) if size == 1 else ()):
+        raise ValueError(f"action must have shape ({size},), got shape {a.shape}")
+    flat = a.reshape(-1)
+    if not np.all(np.isfinite(flat)):
+        raise ValueError(f"action must be finite, got {flat.tolist()!r}")
+    return min(max(float(flat[0]), -1.0), 1.0)
