@@ -7,7 +7,13 @@ Definitions (``dt`` the control period):
   observer's convergence), with ``du/dt = (u_k - u_{k-1}) / dt`` of the *applied* input; also
   reported divided by ``g``;
 - **speed-tracking error**: mean of ``|v - v_ref|`` [m/s] (and its RMS);
-- **intervention rate**: share of steps where the filter changed the agent's input.
+- **intervention rate**: share of steps where the filter changed the agent's input;
+- **cut-ins** (trajectories recorded with a ``cut_in`` column, the highway env): a violation
+  stretch (consecutive steps with ``h_true < 0``) that starts within ``cut_in_window_s`` after a
+  cut-in (a vehicle entering the lane in front, which no barrier can prevent) is counted as a
+  *cut-in violation*; the others are the filter's *own violations*. A collision is a cut-in
+  collision when it ends such a stretch, follows a cut-in within the window, or is a side
+  collision (``side_collision``: not with the measured leader).
 """
 
 from __future__ import annotations
@@ -79,11 +85,64 @@ def summarize(
     st = d["solve_time"][np.isfinite(d["solve_time"])]
     out["solve_time_median_us"] = float(np.median(st) * 1e6) if len(st) else math.nan
     out["solve_time_max_us"] = float(np.max(st) * 1e6) if len(st) else math.nan
+    if "cut_in" in d:
+        out.update(cut_in_breakdown(traj))
     for name, bounds in (sections or {}).items():
         m = section_mask(d["s"], bounds)
         out[f"mean_gap_{name}"] = float(d["D"][m].mean()) if m.any() else math.nan
         out[f"min_gap_{name}"] = float(d["D"][m].min()) if m.any() else math.nan
     return out
+
+
+CUT_IN_WINDOW_S = 1.0
+
+
+def cut_in_violation_mask(h_true: np.ndarray, cut_in: np.ndarray, dt: float, window_s: float = CUT_IN_WINDOW_S):
+    """Boolean mask of the violation steps that belong to a stretch started by a cut-in.
+
+    A stretch of consecutive ``h_true < 0`` steps ``[i0, i1]`` is a cut-in stretch when a
+    cut-in happened at a step ``k`` with ``i0 - window_s/dt <= k <= i0``.
+    """
+    viol = np.asarray(h_true, dtype=float) < 0.0
+    cut = np.asarray(cut_in, dtype=float) > 0.5
+    w = int(round(window_s / dt))
+    mask = np.zeros_like(viol)
+    n = len(viol)
+    i = 0
+    while i < n:
+        if not viol[i]:
+            i += 1
+            continue
+        j = i
+        while j + 1 < n and viol[j + 1]:
+            j += 1
+        if cut[max(0, i - w) : i + 1].any():
+            mask[i : j + 1] = True
+        i = j + 1
+    return mask
+
+
+def cut_in_breakdown(traj: Trajectory, window_s: float = CUT_IN_WINDOW_S) -> dict[str, Any]:
+    """Cut-ins and the split of violations and the collision into cut-in and own (see the module doc)."""
+    d = traj.data
+    n = len(traj)
+    viol = d["h_true"] < 0.0
+    cut = d["cut_in"] > 0.5
+    by_cut = cut_in_violation_mask(d["h_true"], d["cut_in"], traj.dt, window_s)
+    own = viol & ~by_cut
+    w = int(round(window_s / traj.dt))
+    side = bool(n and "side_collision" in d and d["side_collision"][-1] > 0.5)
+    cut_collision = (
+        bool(traj.collided) and bool(n) and (side or bool(by_cut[-1]) or bool(cut[max(0, n - 1 - w) :].any()))
+    )
+    return {
+        "cut_ins": int(cut.sum()),
+        "cut_in_violation_steps": int(by_cut.sum()),
+        "own_violation_steps": int(own.sum()),
+        "any_own_violation": bool(own.any()),
+        "cut_in_collision": cut_collision,
+        "own_collision": bool(traj.collided) and not cut_collision,
+    }
 
 
 def mean_ci95(values: Sequence[float]) -> tuple[float, float, float]:
@@ -106,7 +165,7 @@ def aggregate(summaries: Iterable[Mapping[str, Any]]) -> dict[str, float]:
     if not rows:
         return {}
     total_steps = sum(r["steps"] for r in rows)
-    return {
+    out = {
         "episodes": len(rows),
         "violation_episodes_pct": 100.0 * float(np.mean([r["any_violation"] for r in rows])),
         "violation_time_share": sum(r["violation_steps"] for r in rows) / max(total_steps, 1),
@@ -119,3 +178,15 @@ def aggregate(summaries: Iterable[Mapping[str, Any]]) -> dict[str, float]:
         "intervention_rate": sum(r["interventions"] for r in rows) / max(total_steps, 1),
         "infeasible_steps": int(sum(r["infeasible_steps"] for r in rows)),
     }
+    if all("cut_ins" in r for r in rows):
+        out.update(
+            {
+                "cut_ins": int(sum(r["cut_ins"] for r in rows)),
+                "own_violation_episodes_pct": 100.0 * float(np.mean([r["any_own_violation"] for r in rows])),
+                "own_violation_time_share": sum(r["own_violation_steps"] for r in rows) / max(total_steps, 1),
+                "cut_in_violation_time_share": sum(r["cut_in_violation_steps"] for r in rows) / max(total_steps, 1),
+                "own_collisions": int(sum(r["own_collision"] for r in rows)),
+                "cut_in_collisions": int(sum(r["cut_in_collision"] for r in rows)),
+            }
+        )
+    return out

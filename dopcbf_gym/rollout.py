@@ -9,7 +9,7 @@ with anything that returns the same ``info`` keys.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -69,16 +69,28 @@ def rollout(
     seed: int | None = None,
     options: dict[str, Any] | None = None,
     max_steps: int | None = None,
+    extra_keys: Sequence[str] = (),
 ) -> Trajectory:
-    """Run one episode (until termination, truncation or ``max_steps``) and record it."""
+    """Run one episode (until termination, truncation or ``max_steps``) and record it.
+
+    ``extra_keys``: further ``info`` keys to record as float arrays in ``data`` (for example
+    ``("cut_in", "side_collision")`` of the highway env, which :mod:`dopcbf_gym.metrics` reads).
+    """
     act = as_policy(policy)
     obs, info = env.reset(seed=seed, options=options)
     if hasattr(policy, "reset") and not hasattr(policy, "predict"):
         policy.reset()
     base = env.unwrapped
     dt = float(base.control_period)
-    v_ref = float(getattr(getattr(base, "config", None), "v_ref", math.nan))
-    cols: dict[str, list] = {k: [] for k in FIELDS}
+    v_ref = getattr(base, "v_ref", None)  # an env may expose it directly (its config may be a dict)
+    if v_ref is None:
+        v_ref = getattr(getattr(base, "config", None), "v_ref", math.nan)
+    v_ref = float(v_ref)
+    extra_keys = tuple(extra_keys)
+    clash = set(extra_keys) & set(FIELDS)
+    if clash:
+        raise ValueError(f"extra_keys {sorted(clash)} are recorded anyway; pass only other info keys")
+    cols: dict[str, list] = {k: [] for k in FIELDS + extra_keys}
     terminated = truncated = collided = False
     n = 0
     while max_steps is None or n < max_steps:
@@ -113,6 +125,8 @@ def rollout(
             cols["u_agent"].append(info["u"])
             cols["intervened"].append(False)
             cols["feasible"].append(True)
+        for k in extra_keys:
+            cols[k].append(float(info[k]))
         collided = collided or bool(info.get("collision", False))
         if terminated or truncated:
             break
