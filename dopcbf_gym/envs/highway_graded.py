@@ -54,7 +54,7 @@ class HighwayGradedConfig:
     | `sensor_range` | m | leaders beyond it are not seen: the gap reads as a stopped obstacle at this range |
     | `action_mapping` | - | `"linear"` (highway-env's: `[-1, 1] -> [u_min, u_max]`) or `"piecewise"` (`0 -> 0`) |
     | `lateral` | - | add a steering action (highway-env's continuous steering) |
-    | `observation` | - | `"acc"`: `[gap, v, v_lead - v]`; `"kinematics"`: highway-env's Kinematics |
+    | `observation_kind` | - | `"acc"`: `[gap, v, v_lead - v]`; `"kinematics"`: highway-env's Kinematics |
     | `drag_in_plant` | - | apply the drag `-c v^2/M` to the ego (True: plant = nominal model) |
     | `lane_change_max_braking` | m/s^2 | MOBIL's limit on the braking a lane change imposes (cut-in aggressiveness) |
     | `reward` | - | :class:`RewardConfig` (the graded ACC env's reward, same weights) |
@@ -72,7 +72,7 @@ class HighwayGradedConfig:
     sensor_range: float = 250.0
     action_mapping: str = "linear"
     lateral: bool = False
-    observation: str = "acc"
+    observation_kind: str = "acc"
     drag_in_plant: bool = True
     lane_change_max_braking: float = 2.0
     reward: RewardConfig = field(default_factory=RewardConfig)
@@ -88,7 +88,7 @@ class HighwayGradedConfig:
         V.nonnegative("speed_change_rate", self.speed_change_rate)
         V.positive("sensor_range", self.sensor_range)
         V.choice("action_mapping", self.action_mapping, ACTION_MAPPINGS)
-        V.choice("observation", self.observation, OBSERVATIONS)
+        V.choice("observation_kind", self.observation_kind, OBSERVATIONS)
         for name in ("lateral", "drag_in_plant"):
             if not isinstance(getattr(self, name), bool):
                 raise TypeError(f"{name} must be a bool, got {getattr(self, name)!r}")
@@ -226,7 +226,7 @@ class HighwayGradedEnv(AbstractEnv):
     ``GradedACC-v0`` (`-1 -> u_min, 0 -> 0, +1 -> u_max`). NaN/inf or a wrong shape raise.
 
     ## Observation space
-    `observation="acc"` (default): `Box((3,), float32)` `[gap [m], v [m/s], v_lead - v [m/s]]`;
+    `observation_kind="acc"` (default): `Box((3,), float32)` `[gap [m], v [m/s], v_lead - v [m/s]]`;
     `"kinematics"`: highway-env's Kinematics observation.
 
     ## Gap and leader
@@ -250,6 +250,12 @@ class HighwayGradedEnv(AbstractEnv):
     step), `side_collision` (crash with a vehicle that is not the measured leader), `collision`,
     `theta` [rad], `d` [m/s^2], `s` [m], `t` [s], `u` [m/s^2] (commanded), `accel` [m/s^2] (total),
     `jerk` [m/s^3], `reward_terms`.
+
+    ## Safety interface
+    :meth:`action_to_accel` / :meth:`accel_to_action` follow `action_mapping`. With
+    `lateral=True`, :meth:`accel_to_action` keeps the steering of the action last passed to
+    :meth:`action_to_accel` (the safety filter maps the agent's action first, so it changes the
+    throttle only).
 
     ## Reset options
     `road` (any `road` value), `initial_gap`, `initial_speed`, `leader_speed` [m/s] (a number),
@@ -282,6 +288,7 @@ class HighwayGradedEnv(AbstractEnv):
         self._cut_in = self._side_collision = False
         self._true_gap = math.inf
         self._u = self._u_prev = self._jerk = 0.0
+        self._mapped_action = np.zeros(2)
         super().__init__(config=dict(kwargs) if config is None else dict(config), render_mode=render_mode)
 
     # --- configuration -------------------------------------------------------------------
@@ -317,7 +324,7 @@ class HighwayGradedEnv(AbstractEnv):
             raise ValueError(f"unknown HighwayGradedEnv config key(s) {unknown}; valid keys are {sorted(valid)}")
         for key in ("observation", "action"):
             if key in config:
-                raise ValueError(f"{key!r} is set through the graded keys ('observation' name, 'lateral'), not a dict")
+                raise ValueError(f"{key!r} is fixed by the env; use 'observation_kind' and 'lateral'")
         super().configure(config)
         c = self.config
         graded = {k: c[k] for k in GRADED_KEYS if c.get(k) is not None}
@@ -338,7 +345,7 @@ class HighwayGradedEnv(AbstractEnv):
             self.model.check_grade_range(*self._fixed_road.theta_range)
 
     def define_spaces(self) -> None:
-        obs = self.acc.observation
+        obs = self.acc.observation_kind
         self.observation_type = (
             ACCObservation(self) if obs == "acc" else observation_factory(self, {"type": "Kinematics"})
         )
@@ -374,6 +381,7 @@ class HighwayGradedEnv(AbstractEnv):
 
     def action_to_accel(self, action) -> float:
         a = _check_action(action, self.action_space.shape[0])
+        self._mapped_action = np.clip(np.asarray(action, dtype=np.float64).reshape(-1), -1.0, 1.0)
         p = self.model.params
         if self.acc.action_mapping == "piecewise":
             return float(piecewise_action_to_accel(a, float(p.u_min), float(p.u_max)))
@@ -386,9 +394,8 @@ class HighwayGradedEnv(AbstractEnv):
             a = piecewise_accel_to_action(u, float(p.u_min), float(p.u_max))
         else:
             a = min(max(float(utils.lmap(u, [float(p.u_min), float(p.u_max)], [-1.0, 1.0])), -1.0), 1.0)
-        if self.acc.lateral:  # keep the agent's steering: the filter only changes the throttle
-            last = np.asarray(getattr(self, "_last_action", np.zeros(2)), dtype=np.float64).reshape(-1)
-            return np.array([a, last[1] if last.size > 1 else 0.0], dtype=np.float64)
+        if self.acc.lateral:  # keep the steering of the action last mapped by action_to_accel
+            return np.array([a, self._mapped_action[1]], dtype=np.float64)
         return np.array([a], dtype=np.float64)
 
     # --- scene ---------------------------------------------------------------------------
@@ -423,7 +430,6 @@ class HighwayGradedEnv(AbstractEnv):
             None if leader_speed is None else V.nonnegative("leader_speed", leader_speed),
         )
         self._u = self._u_prev = self._jerk = 0.0
-        self._last_action = np.zeros(self.action_space.shape, dtype=np.float64)
         self._leader, self._lane_ids = None, set()
         self._measure(first=True)
         self._started = True
@@ -467,7 +473,6 @@ class HighwayGradedEnv(AbstractEnv):
         if not self._started:
             raise RuntimeError("HighwayGradedEnv.step() called before reset()")
         _check_action(action, self.action_space.shape[0])
-        self._last_action = np.clip(np.asarray(action, dtype=np.float64).reshape(-1), -1.0, 1.0)
         obs, reward, terminated, truncated, info = super().step(action)
         if terminated:
             self._started = False

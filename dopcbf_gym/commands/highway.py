@@ -1,0 +1,325 @@
+"""``dopcbf highway``: the DOp-CBF filter on highway-env traffic with a graded road.
+
+For each scenario (single lane; three lanes with cut-ins), agent (uniform random actions,
+highway-env's IDM and linear controllers driving the ego, an adversarial full-throttle agent)
+and filter layer (none, DOp-CBF), runs ``--episodes`` seeded episodes (the same seeds for every
+row) with :func:`dopcbf_gym.rollout.rollout` and aggregates them with
+:mod:`dopcbf_gym.metrics` (violations split into cut-in and own, collisions, RMS jerk). Also
+times the env's step with and without the filter, side by side (medians).
+
+Writes ``highway.md``, ``highway.csv``, ``highway.json`` into ``--out`` (atomic writes) and
+keeps finished episodes in ``episodes.jsonl`` there, so an interrupted run resumes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import hashlib
+import io
+import json
+import math
+import os
+import platform
+import time
+from typing import Any
+
+import numpy as np
+
+HELP = "DOp-CBF filter on highway-env traffic with a graded road: violations, collisions, jerk per agent"
+
+SCENARIOS: dict[str, dict[str, Any]] = {
+    "single": {"lanes_count": 1, "vehicles_count": 8},
+    "multi": {"lanes_count": 3, "vehicles_count": 12},  # the cut-in stress case
+}
+AGENTS = ("random", "idm", "linear", "full_throttle")
+LAYERS = ("none", "dopcbf", "docbf", "cbf", "robust")
+EXTRA_KEYS = ("cut_in", "side_collision")
+
+COLUMNS = (
+    ("scenario", "scenario", "{}"),
+    ("agent", "agent", "{}"),
+    ("layer", "filter", "{}"),
+    ("episodes", "episodes", "{}"),
+    ("violation_episodes_pct", "violation ep. %", "{:.0f}"),
+    ("own_violation_episodes_pct", "own violation ep. %", "{:.0f}"),
+    ("violation_time_share", "violation time %", "{:.2%}"),
+    ("cut_ins", "cut-ins", "{}"),
+    ("cut_in_violation_time_share", "cut-in violation time %", "{:.2%}"),
+    ("own_collisions", "own collisions", "{}"),
+    ("cut_in_collisions", "cut-in collisions", "{}"),
+    ("rms_jerk", "RMS jerk [m/s^3]", "{:.3f}"),
+    ("min_h_true", "min h_true [m]", "{:.2f}"),
+    ("mean_gap", "mean gap [m]", "{:.1f}"),
+    ("speed_error", "speed error [m/s]", "{:.2f}"),
+    ("intervention_rate", "intervention %", "{:.1%}"),
+)
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--episodes", type=int, default=100, help="seeded episodes per row (default 100)")
+    parser.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    parser.add_argument("--seed", type=int, default=0, help="first seed (seeds seed .. seed+episodes-1)")
+    parser.add_argument("--duration", type=float, default=20.0, help="episode length [s] (default 20)")
+    parser.add_argument("--scenarios", default="single,multi", help=f"comma list of {tuple(SCENARIOS)}")
+    parser.add_argument("--agents", default=",".join(AGENTS), help=f"comma list of {AGENTS}")
+    parser.add_argument("--layers", default="none,dopcbf", help=f"comma list of {LAYERS}")
+    parser.add_argument("--solver", default="osqp", choices=("osqp", "closed_form"), help="filter QP solver")
+    parser.add_argument("--timing-steps", type=int, default=600, help="steps timed per variant (0: skip timing)")
+    parser.add_argument("--out", default="results/highway", help="output directory (default results/highway)")
+    parser.add_argument("--fresh", action="store_true", help="ignore finished episodes of an earlier run")
+
+
+def _split(text: str, valid, what: str) -> list[str]:
+    items = [x.strip() for x in text.split(",") if x.strip()]
+    bad = [x for x in items if x not in valid]
+    if bad or not items:
+        raise ValueError(f"--{what} must be a comma list of {tuple(valid)}, got {text!r}")
+    return items
+
+
+# --- one episode (runs in a worker) ------------------------------------------------------
+_ENVS: dict[tuple, Any] = {}
+
+
+def make_env(scenario: str, layer: str, duration: float, solver: str = "osqp", timing: bool = False):
+    """The highway env of ``scenario``, bare (``layer="none"``) or behind the :class:`SafetyFilter`."""
+    from dopcbf_gym.envs.highway_graded import HighwayGradedEnv
+    from dopcbf_gym.wrappers import SafetyFilter
+
+    env = HighwayGradedEnv(duration=duration, **SCENARIOS[scenario])
+    if layer == "none":
+        return env
+    return SafetyFilter(env, layer=layer, solver=solver, timing=timing)
+
+
+def make_policy(agent: str, env, seed: int):
+    """An ``obs -> action`` policy of kind ``agent`` for ``env`` (random draws seeded by ``seed``)."""
+    from dopcbf_gym.envs.highway_graded import HighwayDriverPolicy
+
+    shape = env.action_space.shape
+    if agent == "random":
+        rng = np.random.default_rng([seed, 2718])
+        return lambda obs: rng.uniform(-1.0, 1.0, size=shape).astype(np.float32)
+    if agent == "full_throttle":
+        return lambda obs: np.ones(shape, dtype=np.float32)
+    return HighwayDriverPolicy(env, agent)
+
+
+def run_episode(job: tuple[str, str, str, int, float, str]) -> dict[str, Any]:
+    """Summary metrics of one episode ``(scenario, agent, layer, seed, duration, solver)``."""
+    from dopcbf_gym.metrics import summarize
+    from dopcbf_gym.rollout import rollout
+
+    scenario, agent, layer, seed, duration, solver = job
+    key = (scenario, layer, duration, solver)
+    if key not in _ENVS:
+        _ENVS[key] = make_env(scenario, layer, duration, solver)
+    env = _ENVS[key]
+    traj = rollout(env, make_policy(agent, env, seed), seed=seed, extra_keys=EXTRA_KEYS)
+    summary = summarize(traj)
+    summary.update({"scenario": scenario, "agent": agent, "layer": layer, "seed": seed})
+    return summary
+
+
+# --- step timing ---------------------------------------------------------------------------
+def step_times(scenario: str, n_steps: int, duration: float, seed: int = 10_000) -> dict[str, float]:
+    """Median wall time [ms] of ``env.step`` with the IDM agent, bare and filtered, interleaved.
+
+    The variants take turns episode by episode (same seeds), so machine load hits them alike.
+    """
+    variants = {
+        "none": make_env(scenario, "none", duration),
+        "dopcbf_osqp": make_env(scenario, "dopcbf", duration, "osqp"),
+        "dopcbf_closed_form": make_env(scenario, "dopcbf", duration, "closed_form"),
+    }
+    times: dict[str, list[float]] = {k: [] for k in variants}
+    s = seed
+    while min(len(t) for t in times.values()) < n_steps:
+        for name, env in variants.items():
+            policy = make_policy("idm", env, s)
+            obs, _ = env.reset(seed=s)
+            done = False
+            while not done and len(times[name]) < n_steps:
+                action = policy(obs)
+                t0 = time.perf_counter()
+                obs, _, term, trunc, _ = env.step(action)
+                times[name].append(time.perf_counter() - t0)
+                done = term or trunc
+        s += 1
+    return {f"{k}_ms": 1e3 * float(np.median(v)) for k, v in times.items()}
+
+
+# --- the run ---------------------------------------------------------------------------------
+def _config_hash(args) -> str:
+    from dopcbf_gym.envs.highway_graded import HighwayGradedEnv
+
+    blob = json.dumps(
+        {
+            "duration": args.duration,
+            "solver": args.solver,
+            "scenarios": SCENARIOS,
+            "env": {k: repr(v) for k, v in sorted(HighwayGradedEnv.default_config().items())},
+        },
+        sort_keys=True,
+    )
+    return hashlib.sha256(blob.encode()).hexdigest()[:12]
+
+
+def _atomic_write(path: str, text: str) -> None:
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "w", encoding="utf-8") as fh:
+        fh.write(text)
+    os.replace(tmp, path)
+
+
+def _load_done(path: str, chash: str) -> dict[tuple, dict]:
+    done: dict[tuple, dict] = {}
+    if not os.path.exists(path):
+        return done
+    with open(path, encoding="utf-8") as fh:
+        for line in fh:
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError:
+                continue  # a line cut by an interruption
+            if rec.get("config_hash") == chash:
+                done[(rec["scenario"], rec["agent"], rec["layer"], rec["seed"])] = rec
+    return done
+
+
+def _json_safe(x):
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, (np.floating, np.integer, np.bool_)):
+        return x.item()
+    return x
+
+
+def table_rows(summaries: list[dict], scenarios, agents, layers) -> list[dict]:
+    """One aggregated row per (scenario, agent, layer), in the given order."""
+    from dopcbf_gym.metrics import aggregate
+
+    rows = []
+    for sc in scenarios:
+        for ag in agents:
+            for la in layers:
+                group = [r for r in summaries if (r["scenario"], r["agent"], r["layer"]) == (sc, ag, la)]
+                if group:
+                    rows.append({"scenario": sc, "agent": ag, "layer": la, **aggregate(group)})
+    return rows
+
+
+def render_markdown(rows: list[dict], timing: dict | None, meta: dict) -> str:
+    out = io.StringIO()
+    out.write("# DOp-CBF on highway-env traffic with a graded road\n\n")
+    out.write(
+        f"Generated by `dopcbf highway` on {meta['date']} ({meta['episodes']} seeded episodes per row, "
+        f"seeds {meta['seed']}..{meta['seed'] + meta['episodes'] - 1}, {meta['duration']:.0f} s each, "
+        f"random roads with grades in [-0.2, 0.2] rad, solver {meta['solver']}).\n\n"
+    )
+    out.write(
+        "Violation: `h_true < 0` (true barrier, true grade). Cut-in violations (a stretch of violation "
+        "starting within 1 s of a vehicle cutting in front of the ego, which no barrier can prevent) are "
+        "counted apart from the filter's own; `own violation ep. %` is the share of episodes with an own "
+        "violation. Jerk: RMS of du/dt of the applied acceleration. Definitions: `dopcbf_gym/metrics.py`.\n\n"
+    )
+    out.write("| " + " | ".join(h for _, h, _ in COLUMNS) + " |\n")
+    out.write("|" + "---|" * len(COLUMNS) + "\n")
+    for r in rows:
+        cells = []
+        for key, _, fmt in COLUMNS:
+            v = r.get(key)
+            cells.append("-" if v is None or (isinstance(v, float) and math.isnan(v)) else fmt.format(v))
+        out.write("| " + " | ".join(cells) + " |\n")
+    if timing:
+        out.write(
+            f"\nStep time of the env (IDM agent, `{timing['scenario']}` scenario, {timing['steps']} steps "
+            "each, variants interleaved, medians):\n\n"
+        )
+        out.write("| variant | median step [ms] | ratio to bare env |\n|---|---|---|\n")
+        base = timing["none_ms"]
+        for name in ("none", "dopcbf_osqp", "dopcbf_closed_form"):
+            v = timing[f"{name}_ms"]
+            out.write(f"| {name} | {v:.3f} | {v / base:.2f} |\n")
+    out.write(f"\nMachine: {meta['machine']}.\n")
+    return out.getvalue()
+
+
+def run(args) -> int:
+    from tqdm import tqdm
+
+    scenarios = _split(args.scenarios, SCENARIOS, "scenarios")
+    agents = _split(args.agents, AGENTS, "agents")
+    layers = _split(args.layers, LAYERS, "layers")
+    if args.episodes < 1:
+        raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+    if args.workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {args.workers}")
+    if not args.duration > 0:
+        raise ValueError(f"--duration must be > 0, got {args.duration}")
+    os.makedirs(args.out, exist_ok=True)
+    chash = _config_hash(args)
+    cache = os.path.join(args.out, "episodes.jsonl")
+    if args.fresh and os.path.exists(cache):
+        os.remove(cache)
+    done = _load_done(cache, chash)
+    seeds = range(args.seed, args.seed + args.episodes)
+    jobs = [
+        (sc, ag, la, s, float(args.duration), args.solver)
+        for sc in scenarios
+        for ag in agents
+        for la in layers
+        for s in seeds
+        if (sc, ag, la, s) not in done
+    ]
+    wanted = {(sc, ag, la, s) for sc in scenarios for ag in agents for la in layers for s in seeds}
+    with open(cache, "a", encoding="utf-8") as fh, tqdm(total=len(jobs), desc="highway episodes") as bar:
+
+        def record(rec):
+            rec = {k: _json_safe(v) for k, v in rec.items()}
+            rec["config_hash"] = chash
+            fh.write(json.dumps(rec) + "\n")
+            fh.flush()
+            done[(rec["scenario"], rec["agent"], rec["layer"], rec["seed"])] = rec
+            bar.update()
+
+        if args.workers == 1:
+            for job in jobs:
+                record(run_episode(job))
+        else:
+            import multiprocessing as mp
+
+            with mp.get_context().Pool(args.workers) as pool:
+                for rec in pool.imap_unordered(run_episode, jobs, chunksize=4):
+                    record(rec)
+    summaries = [{k: (math.nan if v is None else v) for k, v in r.items()} for key, r in done.items() if key in wanted]
+    rows = table_rows(summaries, scenarios, agents, layers)
+    timing = None
+    if args.timing_steps > 0:
+        timing = {"scenario": scenarios[0], "steps": args.timing_steps}
+        timing.update(step_times(scenarios[0], args.timing_steps, args.duration))
+    meta = {
+        "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        "episodes": args.episodes,
+        "seed": args.seed,
+        "duration": args.duration,
+        "solver": args.solver,
+        "config_hash": chash,
+        "machine": f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}",
+    }
+    _atomic_write(os.path.join(args.out, "highway.md"), render_markdown(rows, timing, meta))
+    buf = io.StringIO()
+    keys = list(dict.fromkeys(k for r in rows for k in r))
+    writer = csv.DictWriter(buf, fieldnames=keys)
+    writer.writeheader()
+    writer.writerows(rows)
+    _atomic_write(os.path.join(args.out, "highway.csv"), buf.getvalue())
+    _atomic_write(
+        os.path.join(args.out, "highway.json"),
+        json.dumps(
+            {"meta": meta, "timing": timing, "rows": [{k: _json_safe(v) for k, v in r.items()} for r in rows]}, indent=2
+        ),
+    )
+    print(render_markdown(rows, timing, meta))
+    return 0
