@@ -159,6 +159,13 @@ def mean_ci95(values: Sequence[float]) -> tuple[float, float, float]:
     return (m, m - half, m + half)
 
 
+def _nanmean(values: Sequence[float]) -> float:
+    """Mean over the finite values (NaN, without a warning, if there are none)."""
+    x = np.asarray(values, dtype=float)
+    x = x[np.isfinite(x)]
+    return float(x.mean()) if len(x) else math.nan
+
+
 def aggregate(summaries: Iterable[Mapping[str, Any]]) -> dict[str, float]:
     """Episode-level aggregate of many summaries (the benchmark table's columns)."""
     rows = list(summaries)
@@ -174,7 +181,7 @@ def aggregate(summaries: Iterable[Mapping[str, Any]]) -> dict[str, float]:
         "speed_error": float(np.mean([r["speed_error"] for r in rows])),
         "mean_gap": float(np.mean([r["mean_gap"] for r in rows])),
         "min_h_true": float(np.min([r["min_h_true"] for r in rows])),
-        "rms_jerk": float(np.nanmean([r["rms_jerk"] for r in rows])),
+        "rms_jerk": _nanmean([r["rms_jerk"] for r in rows]),
         "intervention_rate": sum(r["interventions"] for r in rows) / max(total_steps, 1),
         "infeasible_steps": int(sum(r["infeasible_steps"] for r in rows)),
     }
