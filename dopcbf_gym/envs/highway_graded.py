@@ -338,7 +338,8 @@ class HighwayGradedEnv(AbstractEnv):
                 f"simulation_frequency={c['simulation_frequency']!r} must be a multiple of "
                 f"policy_frequency={c['policy_frequency']!r}"
             )
-        self.model = ACCModel(self.acc.params)
+        if self.model.params != self.acc.params:  # keep the object a SafetyFilter may already hold
+            self.model = ACCModel(self.acc.params)
         self._fixed_road = None
         if not _is_random(self.acc.road):
             self._fixed_road = make_road(self.acc.road)
