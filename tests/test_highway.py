@@ -283,3 +283,18 @@ def test_highway_command_writes_tables_and_resumes(tmp_path):
     assert main([*argv[:-2], "--timing-steps", "0", "--out", str(tmp_path)]) == 0  # resumes: nothing to rerun
     assert (tmp_path / "episodes.jsonl").read_text().splitlines() == lines
     assert json.loads((tmp_path / "highway.json").read_text())["rows"] == data["rows"]
+
+
+def test_observer_lag_needs_the_omega_margin_on_fast_grade_changes():
+    # seed 98 (found by `dopcbf highway`): the grade falls by 0.07 rad in 1.4 s while the ego
+    # rides the barrier; with the paper's omega = 0 the observer's lag lets h_true dip by ~1 cm
+    # (the filter's own barrier, at the estimated grade, stays >= 0); a bound omega = 0.5 m/s^3
+    # on |d_dot| in iota removes the violation
+    runs = {}
+    for omega in (0.0, 0.5):
+        env = SafetyFilter(HighwayGradedEnv(duration=16.0), gains={"omega": omega}, solver="closed_form")
+        runs[omega] = rollout(env, full_throttle, seed=98)
+    lagged = runs[0.0]
+    assert -0.05 < lagged["h_true"].min() < 0.0
+    assert lagged["h"].min() >= -1e-6 and not lagged.collided
+    assert runs[0.5]["h_true"].min() > 0.0

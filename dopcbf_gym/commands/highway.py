@@ -65,6 +65,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--agents", default=",".join(AGENTS), help=f"comma list of {AGENTS}")
     parser.add_argument("--layers", default="none,dopcbf", help=f"comma list of {LAYERS}")
     parser.add_argument("--solver", default="osqp", choices=("osqp", "closed_form"), help="filter QP solver")
+    parser.add_argument(
+        "--omega",
+        type=float,
+        default=0.0,
+        help="bound on |d_dot| [m/s^3] in the filter's iota (default 0, the paper's design assumption)",
+    )
     parser.add_argument("--timing-steps", type=int, default=600, help="steps timed per variant (0: skip timing)")
     parser.add_argument("--out", default="results/highway", help="output directory (default results/highway)")
     parser.add_argument("--fresh", action="store_true", help="ignore finished episodes of an earlier run")
@@ -82,7 +88,7 @@ def _split(text: str, valid, what: str) -> list[str]:
 _ENVS: dict[tuple, Any] = {}
 
 
-def make_env(scenario: str, layer: str, duration: float, solver: str = "osqp", timing: bool = False):
+def make_env(scenario: str, layer: str, duration: float, solver: str = "osqp", omega: float = 0.0):
     """The highway env of ``scenario``, bare (``layer="none"``) or behind the :class:`SafetyFilter`."""
     from dopcbf_gym.envs.highway_graded import HighwayGradedEnv
     from dopcbf_gym.wrappers import SafetyFilter
@@ -90,7 +96,7 @@ def make_env(scenario: str, layer: str, duration: float, solver: str = "osqp", t
     env = HighwayGradedEnv(duration=duration, **SCENARIOS[scenario])
     if layer == "none":
         return env
-    return SafetyFilter(env, layer=layer, solver=solver, timing=timing)
+    return SafetyFilter(env, layer=layer, solver=solver, gains={"omega": omega})
 
 
 def make_policy(agent: str, env, seed: int):
@@ -106,15 +112,15 @@ def make_policy(agent: str, env, seed: int):
     return HighwayDriverPolicy(env, agent)
 
 
-def run_episode(job: tuple[str, str, str, int, float, str]) -> dict[str, Any]:
-    """Summary metrics of one episode ``(scenario, agent, layer, seed, duration, solver)``."""
+def run_episode(job: tuple[str, str, str, int, float, str, float]) -> dict[str, Any]:
+    """Summary metrics of one episode ``(scenario, agent, layer, seed, duration, solver, omega)``."""
     from dopcbf_gym.metrics import summarize
     from dopcbf_gym.rollout import rollout
 
-    scenario, agent, layer, seed, duration, solver = job
-    key = (scenario, layer, duration, solver)
+    scenario, agent, layer, seed, duration, solver, omega = job
+    key = (scenario, layer, duration, solver, omega)
     if key not in _ENVS:
-        _ENVS[key] = make_env(scenario, layer, duration, solver)
+        _ENVS[key] = make_env(scenario, layer, duration, solver, omega)
     env = _ENVS[key]
     traj = rollout(env, make_policy(agent, env, seed), seed=seed, extra_keys=EXTRA_KEYS)
     summary = summarize(traj)
@@ -123,15 +129,17 @@ def run_episode(job: tuple[str, str, str, int, float, str]) -> dict[str, Any]:
 
 
 # --- step timing ---------------------------------------------------------------------------
-def step_times(scenario: str, n_steps: int, duration: float, seed: int = 10_000) -> dict[str, float]:
+def step_times(
+    scenario: str, n_steps: int, duration: float, omega: float = 0.0, seed: int = 10_000
+) -> dict[str, float]:
     """Median wall time [ms] of ``env.step`` with the IDM agent, bare and filtered, interleaved.
 
     The variants take turns episode by episode (same seeds), so machine load hits them alike.
     """
     variants = {
         "none": make_env(scenario, "none", duration),
-        "dopcbf_osqp": make_env(scenario, "dopcbf", duration, "osqp"),
-        "dopcbf_closed_form": make_env(scenario, "dopcbf", duration, "closed_form"),
+        "dopcbf_osqp": make_env(scenario, "dopcbf", duration, "osqp", omega),
+        "dopcbf_closed_form": make_env(scenario, "dopcbf", duration, "closed_form", omega),
     }
     times: dict[str, list[float]] = {k: [] for k in variants}
     s = seed
@@ -154,15 +162,15 @@ def step_times(scenario: str, n_steps: int, duration: float, seed: int = 10_000)
 def _config_hash(args) -> str:
     from dopcbf_gym.envs.highway_graded import HighwayGradedEnv
 
-    blob = json.dumps(
-        {
-            "duration": args.duration,
-            "solver": args.solver,
-            "scenarios": SCENARIOS,
-            "env": {k: repr(v) for k, v in sorted(HighwayGradedEnv.default_config().items())},
-        },
-        sort_keys=True,
-    )
+    spec = {
+        "duration": args.duration,
+        "solver": args.solver,
+        "scenarios": SCENARIOS,
+        "env": {k: repr(v) for k, v in sorted(HighwayGradedEnv.default_config().items())},
+    }
+    if args.omega:  # (absent at the default, so caches of runs before the option stay valid)
+        spec["omega"] = args.omega
+    blob = json.dumps(spec, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:12]
 
 
@@ -216,7 +224,8 @@ def render_markdown(rows: list[dict], timing: dict | None, meta: dict) -> str:
     out.write(
         f"Generated by `dopcbf highway` on {meta['date']} ({meta['episodes']} seeded episodes per row, "
         f"seeds {meta['seed']}..{meta['seed'] + meta['episodes'] - 1}, {meta['duration']:.0f} s each, "
-        f"random roads with grades in [-0.2, 0.2] rad, solver {meta['solver']}).\n\n"
+        f"random roads with grades in [-0.2, 0.2] rad, solver {meta['solver']}, default CBF gains with "
+        f"omega = {meta['omega']:g} m/s^3).\n\n"
     )
     out.write(
         "Violation: `h_true < 0` (true barrier, true grade). Cut-in violations (a stretch of violation "
@@ -258,6 +267,8 @@ def run(args) -> int:
         raise ValueError(f"--workers must be >= 1, got {args.workers}")
     if not args.duration > 0:
         raise ValueError(f"--duration must be > 0, got {args.duration}")
+    if not (math.isfinite(args.omega) and args.omega >= 0):
+        raise ValueError(f"--omega must be >= 0, got {args.omega}")
     os.makedirs(args.out, exist_ok=True)
     chash = _config_hash(args)
     cache = os.path.join(args.out, "episodes.jsonl")
@@ -266,7 +277,7 @@ def run(args) -> int:
     done = _load_done(cache, chash)
     seeds = range(args.seed, args.seed + args.episodes)
     jobs = [
-        (sc, ag, la, s, float(args.duration), args.solver)
+        (sc, ag, la, s, float(args.duration), args.solver, float(args.omega))
         for sc in scenarios
         for ag in agents
         for la in layers
@@ -298,13 +309,14 @@ def run(args) -> int:
     timing = None
     if args.timing_steps > 0:
         timing = {"scenario": scenarios[0], "steps": args.timing_steps}
-        timing.update(step_times(scenarios[0], args.timing_steps, args.duration))
+        timing.update(step_times(scenarios[0], args.timing_steps, args.duration, args.omega))
     meta = {
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
         "episodes": args.episodes,
         "seed": args.seed,
         "duration": args.duration,
         "solver": args.solver,
+        "omega": args.omega,
         "config_hash": chash,
         "machine": f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}",
     }
