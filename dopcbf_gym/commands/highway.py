@@ -71,7 +71,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         default=0.0,
         help="bound on |d_dot| [m/s^3] in the filter's iota (default 0, the paper's design assumption)",
     )
-    parser.add_argument("--timing-steps", type=int, default=600, help="steps timed per variant (0: skip timing)")
+    parser.add_argument("--timing-steps", type=int, default=2000, help="steps timed per variant (0: skip timing)")
     parser.add_argument("--out", default="results/highway", help="output directory (default results/highway)")
     parser.add_argument("--fresh", action="store_true", help="ignore finished episodes of an earlier run")
 
@@ -132,9 +132,10 @@ def run_episode(job: tuple[str, str, str, int, float, str, float]) -> dict[str, 
 def step_times(
     scenario: str, n_steps: int, duration: float, omega: float = 0.0, seed: int = 10_000
 ) -> dict[str, float]:
-    """Median wall time [ms] of ``env.step`` with the IDM agent, bare and filtered, interleaved.
+    """Median wall time [ms] of ``env.step`` with the IDM agent, bare and filtered, in lockstep.
 
-    The variants take turns episode by episode (same seeds), so machine load hits them alike.
+    The variants take one step each in turn (each on its own copy of the same seeded episodes),
+    so that machine load hits them alike.
     """
     variants = {
         "none": make_env(scenario, "none", duration),
@@ -142,19 +143,21 @@ def step_times(
         "dopcbf_closed_form": make_env(scenario, "dopcbf", duration, "closed_form", omega),
     }
     times: dict[str, list[float]] = {k: [] for k in variants}
-    s = seed
-    while min(len(t) for t in times.values()) < n_steps:
+    state = {}
+    for name, env in variants.items():
+        state[name] = [seed, env.reset(seed=seed)[0], make_policy("idm", env, seed)]
+    for _ in range(n_steps):
         for name, env in variants.items():
-            policy = make_policy("idm", env, s)
-            obs, _ = env.reset(seed=s)
-            done = False
-            while not done and len(times[name]) < n_steps:
-                action = policy(obs)
-                t0 = time.perf_counter()
-                obs, _, term, trunc, _ = env.step(action)
-                times[name].append(time.perf_counter() - t0)
-                done = term or trunc
-        s += 1
+            st = state[name]
+            action = st[2](st[1])
+            t0 = time.perf_counter()
+            obs, _, term, trunc, _ = env.step(action)
+            times[name].append(time.perf_counter() - t0)
+            if term or trunc:
+                st[0] += 1
+                obs = env.reset(seed=st[0])[0]
+                st[2] = make_policy("idm", env, st[0])
+            st[1] = obs
     return {f"{k}_ms": 1e3 * float(np.median(v)) for k, v in times.items()}
 
 
@@ -244,7 +247,7 @@ def render_markdown(rows: list[dict], timing: dict | None, meta: dict) -> str:
     if timing:
         out.write(
             f"\nStep time of the env (IDM agent, `{timing['scenario']}` scenario, {timing['steps']} steps "
-            "each, variants interleaved, medians):\n\n"
+            "each, variants in lockstep, medians):\n\n"
         )
         out.write("| variant | median step [ms] | ratio to bare env |\n|---|---|---|\n")
         base = timing["none_ms"]
