@@ -123,7 +123,7 @@ def rollout(
             cols["h"].append(sf["h"])
             cols["iota"].append(sf["iota"])
             cols["intervened"].append(sf["intervened"] and sf["layer"] != "none")
-            cols["feasible"].append(sf["feasible"])
+            cols["feasible"].append(sf["feasible"] or sf["layer"] == "none")  # only a filter can be infeasible
             cols["solve_time"].append(math.nan if sf["solve_time"] is None else sf["solve_time"])
         else:
             for k in ("theta_hat", "d_hat", "h", "iota", "solve_time"):
