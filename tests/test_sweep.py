@@ -29,6 +29,12 @@ def test_expansion_is_deterministic_and_validated():
     assert len(jobs) == 4 and len({j.id for j in jobs}) == 4
     assert [j.id for j in jobs] == [j.id for j in cfg.expand()]
     assert cfg.groups() == ["layer"]
+    crossed = SweepConfig(
+        name="t", kind="rollout", jobs=[{"layer": "cbf"}, {"layer": "none"}], grid={"seed": [0, 1, 2]}
+    )
+    assert sorted((j.params["layer"], j.params["seed"]) for j in crossed.expand()) == sorted(
+        (lay, s) for lay in ("cbf", "none") for s in (0, 1, 2)
+    )
     with pytest.raises(ValueError, match="gird"):
         SweepConfig.from_mapping({"name": "t", "kind": "rollout", "gird": {}})
     with pytest.raises(ValueError, match="job kind"):
@@ -45,13 +51,14 @@ def test_map_jobs_reports_errors_without_stopping():
 
 
 def test_failed_jobs_are_retried_finished_ones_skipped(tmp_path, flaky_kind):
-    cfg = SweepConfig(name="t", kind=flaky_kind, grid={"x": [1, 2, 3], "seed": [0, 1]}, jobs=[{"x": 9, "flaky": True}])
+    variants = [{"x": 1}, {"x": 2}, {"x": 3}, {"x": 9, "flaky": True}]
+    cfg = SweepConfig(name="t", kind=flaky_kind, grid={"seed": [0, 1]}, jobs=variants)
     st = run_sweep(cfg, tmp_path, workers=2, progress=False)
-    assert st["jobs"] == 7 and st["done"] == 6 and len(st["failed"]) == 1
+    assert st["jobs"] == 8 and st["done"] == 6 and len(st["failed"]) == 2
     assert "first attempt fails" in st["failed"][0]["error"]
     results = {p.parent.name: p.stat().st_mtime_ns for p in tmp_path.glob("jobs/*/result.json")}
     st2 = run_sweep(cfg, tmp_path, workers=2, progress=False)
-    assert st2["skipped_finished"] == 6 and st2["ran"] == 1 and st2["done"] == 7 and not st2["failed"]
+    assert st2["skipped_finished"] == 6 and st2["ran"] == 2 and st2["done"] == 8 and not st2["failed"]
     for name, mtime in results.items():  # finished jobs were not redone
         assert (tmp_path / "jobs" / name / "result.json").stat().st_mtime_ns == mtime
     rows = {(r["x"], r.get("flaky")): r for r in json.loads((tmp_path / "aggregate.json").read_text())}
@@ -63,7 +70,7 @@ def test_failed_jobs_are_retried_finished_ones_skipped(tmp_path, flaky_kind):
 
 
 def test_a_dying_worker_fails_only_its_job(tmp_path, flaky_kind):
-    cfg = SweepConfig(name="t", kind=flaky_kind, grid={"x": [1, 2, 3]}, jobs=[{"x": 5, "crash": True}])
+    cfg = SweepConfig(name="t", kind=flaky_kind, jobs=[{"x": 1}, {"x": 2}, {"x": 3}, {"x": 5, "crash": True}])
     st = run_sweep(cfg, tmp_path, workers=2, progress=False)
     assert st["done"] == 3 and len(st["failed"]) == 1 and "died" in st["failed"][0]["error"]
 
@@ -120,3 +127,15 @@ def test_study_job_reports_both_layers(tmp_path):
     assert m["docbf_safe_pct"] == 100.0 and m["dopcbf_safe_pct"] == 100.0
     assert np.isfinite(m["rms_jerk_improvement_mean"])
     assert sorted(p.name for p in (tmp_path / "roads").glob("chunk_*.json")) == ["chunk_00000_00003.json"]
+
+
+def test_train_eval_job_trains_evaluates_and_resumes(tmp_path):
+    from dopcbf_gym.sweep.jobs import train_eval_job
+
+    params = {"filter": "dopcbf", "timesteps": 512, "n_envs": 1, "eval_roads": 1, "overrides": {"n_steps": 256}}
+    m = train_eval_job(params, tmp_path)
+    assert m["episodes"] == 1 and m["violation_episodes_pct"] == 0.0 and m["collisions"] == 0
+    assert m["train_collisions"] == 0 and (tmp_path / "run" / "model.zip").exists()
+    mtime = (tmp_path / "run" / "model.zip").stat().st_mtime_ns
+    again = train_eval_job(params, tmp_path)  # finished run: not retrained, same evaluation
+    assert (tmp_path / "run" / "model.zip").stat().st_mtime_ns == mtime and again == m

@@ -8,7 +8,7 @@ A sweep file (YAML)::
     grid:                    # cartesian product, added to params
       layer: [none, dopcbf]
       seed: [0, 1, 2]
-    jobs: []                 # optional explicit list of extra parameter dicts
+    jobs: []                 # optional list of variants (parameter dicts), each crossed with the grid
     group_by: [layer]        # aggregate over the rest (default: every parameter but seed)
 
 Every job is identified by a hash of its kind and parameters. Its directory
@@ -39,6 +39,7 @@ from dopcbf_gym.sweep.executor import JobOutcome, map_jobs
 JOB_KINDS: dict[str, str] = {
     "rollout": "dopcbf_gym.sweep.jobs:rollout_job",
     "study": "dopcbf_gym.sweep.jobs:study_job",
+    "train_eval": "dopcbf_gym.sweep.jobs:train_eval_job",
 }
 
 
@@ -118,14 +119,13 @@ class SweepConfig:
     def expand(self) -> list[Job]:
         keys = list(self.grid)
         combos = [dict(zip(keys, vals, strict=True)) for vals in itertools.product(*(self.grid[k] for k in keys))]
-        if not combos and not self.jobs:
-            combos = [{}]
         out, seen = [], set()
-        for extra in combos + list(self.jobs):
-            job = Job(self.kind, {**self.params, **extra})
-            if job.id not in seen:
-                seen.add(job.id)
-                out.append(job)
+        for variant in self.jobs or [{}]:
+            for combo in combos:
+                job = Job(self.kind, {**self.params, **variant, **combo})
+                if job.id not in seen:
+                    seen.add(job.id)
+                    out.append(job)
         return out
 
     def groups(self) -> list[str]:

@@ -108,3 +108,54 @@ def study_job(params: dict[str, Any], job_dir: Path) -> dict[str, Any]:
         d = distribution(imp)
         out.update({f"rms_jerk_improvement_{k}": v for k, v in d.items() if k != "n"})
     return out
+
+
+_TRAIN_EVAL_KEYS = {
+    "filter", "deploy_filter", "seed", "timesteps", "n_envs", "engine", "intervention_penalty", "env",
+    "gains", "eval_roads", "overrides",
+}  # fmt: skip
+
+
+def train_eval_job(params: dict[str, Any], job_dir: Path) -> dict[str, Any]:
+    """Train PPO (``dopcbf_gym.agents.rl.train``) into ``job_dir/run``, then evaluate it.
+
+    ``filter``: the layer during training; ``deploy_filter`` (default: the same): the layer at
+    evaluation, on ``eval_roads`` held-out roads (seeds disjoint from training). A rerun of an
+    interrupted job resumes its training from the last checkpoint. Returns the benchmark
+    columns (:func:`dopcbf_gym.metrics.aggregate`) and the training-time safety counts.
+    """
+    from dopcbf_gym.agents import rl
+
+    _check_keys("train_eval", params, _TRAIN_EVAL_KEYS)
+    train_filter = params.get("filter", "dopcbf")
+    env_kwargs = dict(params.get("env", {}))
+    run_dir = job_dir / "run"
+    resume = rl.latest_checkpoint(run_dir) is not None and not rl.run_complete(run_dir)
+    if not rl.run_complete(run_dir, params.get("timesteps")):
+        rl.train(
+            filter=train_filter,
+            seed=int(params.get("seed", 0)),
+            timesteps=params.get("timesteps"),
+            n_envs=params.get("n_envs"),
+            run_dir=run_dir,
+            engine=params.get("engine", "scalar"),
+            intervention_penalty=float(params.get("intervention_penalty", 0.0)),
+            env_kwargs=env_kwargs,
+            gains=params.get("gains"),
+            overrides=params.get("overrides"),
+            resume=resume,
+            progress_bar=False,
+            tensorboard=False,
+        )
+    policy = rl.load_policy(run_dir)
+    deploy = params.get("deploy_filter", train_filter)
+    report = rl.evaluate(
+        policy,
+        lambda: rl.make_env(deploy, gains=params.get("gains"), **env_kwargs),
+        rl.heldout_roads(V.positive_int("eval_roads", params.get("eval_roads", 50))),
+    )
+    out = dict(report.aggregate)
+    log = rl.read_training_log(run_dir / "training_log.csv")
+    out["train_violation_steps"] = float(log["violation_steps_total"][-1])  # cumulative columns
+    out["train_collisions"] = float(log["collisions_total"][-1])
+    return out
