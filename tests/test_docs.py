@@ -1,0 +1,19 @@
+"""The README's generated regions match the generated files they copy."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_readme_tables_are_the_generated_ones():
+    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "sync_readme.py"), "--check"], capture_output=True)
+    assert r.returncode == 0, r.stderr.decode()
+
+
+def test_readme_promises_two_commands_and_ci_runs_the_readme_test_command():
+    readme = (ROOT / "README.md").read_text()
+    assert "make        # set up" in readme and "make test   #" in readme
+    ci = (ROOT / ".ci" / "run").read_text()
+    assert "make test" in ci
