@@ -23,6 +23,31 @@ from dopcbf_gym import _validate as V
 SOLVERS = ("osqp", "closed_form")
 
 
+OSQP_RHO0 = 0.1  # initial ADMM step size; restored at every reset so episodes are reproducible
+
+
+def make_osqp(P, q, A, l, u, eps: float = 1e-10, max_iter: int = 4000):
+    """An OSQP solver set up with the project's settings (tight, warm-started, silent).
+
+    Tolerances ``eps`` (OSQP's defaults leave errors near 1e-3); polishing off (it gains
+    nothing for these small problems and OSQP prints when it is skipped).
+    """
+    import osqp
+
+    solver = osqp.OSQP()
+    solver.setup(
+        P, q, A, l, u, verbose=False, eps_abs=eps, eps_rel=eps, eps_prim_inf=1e-9, eps_dual_inf=1e-9,
+        polishing=False, warm_starting=True, max_iter=max_iter, rho=OSQP_RHO0,
+    )  # fmt: skip
+    return solver
+
+
+def reset_osqp(solver, n: int, m: int) -> None:
+    """Forget the warm start (``n`` variables, ``m`` constraint rows) and the adapted step size."""
+    solver.update_settings(rho=OSQP_RHO0)
+    solver.warm_start(x=np.zeros(n), y=np.zeros(m))
+
+
 class QPResult(NamedTuple):
     u: float | np.ndarray  # applied input
     feasible: bool | np.ndarray  # barrier constraint satisfiable within the bounds
@@ -76,8 +101,6 @@ class OSQPProjector:
         max_iter: int = 4000,
         fallback: np.ndarray | float | None = None,
     ) -> None:
-        import osqp
-
         self.u_min = np.atleast_1d(np.asarray(u_min, dtype=float))
         self.u_max = np.atleast_1d(np.asarray(u_max, dtype=float))
         if self.u_min.shape != self.u_max.shape or np.any(self.u_min >= self.u_max):
@@ -90,24 +113,7 @@ class OSQPProjector:
         A = sp.vstack([sp.csc_matrix(np.ones((k, m))), sp.identity(m)], format="csc")
         self._l = np.concatenate([np.zeros(k), self.u_min])
         self._u = np.concatenate([np.full(k, np.inf), self.u_max])
-        self._rho0 = 0.1
-        self._solver = osqp.OSQP()
-        self._solver.setup(
-            P,
-            np.zeros(m),
-            A,
-            self._l.copy(),
-            self._u.copy(),
-            verbose=False,
-            eps_abs=eps,
-            eps_rel=eps,
-            eps_prim_inf=1e-9,
-            eps_dual_inf=1e-9,
-            polishing=False,
-            warm_starting=True,
-            max_iter=max_iter,
-            rho=self._rho0,
-        )
+        self._solver = make_osqp(P, np.zeros(m), A, self._l.copy(), self._u.copy(), eps=eps, max_iter=max_iter)
 
         # the one-input, one-row fast path (the ACC filter): the same data handed to OSQP,
         # with Python floats instead of small arrays, and the matrix update skipped when the
@@ -121,8 +127,7 @@ class OSQPProjector:
 
     def reset(self) -> None:
         """Forget the warm start and the adapted step size, so an episode is reproducible."""
-        self._solver.update_settings(rho=self._rho0)
-        self._solver.warm_start(x=np.zeros(self.m), y=np.zeros(self.k + self.m))
+        reset_osqp(self._solver, self.m, self.k + self.m)
 
     def solve(self, u_ref, A, b) -> QPResult:
         """Project ``u_ref`` (m,) onto ``{A u >= b} ∩ box``; ``A`` is (k, m) or (m,) for k=1."""

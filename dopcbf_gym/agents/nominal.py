@@ -51,7 +51,7 @@ from dopcbf_gym.barriers import BARRIER_KINDS, ACCBarrier, CBFGains
 from dopcbf_gym.interface import piecewise_accel_to_action
 from dopcbf_gym.model import ACCModel, ArrayLike
 from dopcbf_gym.observer import RoadGradeObserver
-from dopcbf_gym.qp import project_1d
+from dopcbf_gym.qp import make_osqp, project_1d, reset_osqp
 
 NOMINAL_LAYERS = (*BARRIER_KINDS, "none")
 NOMINAL_SOLVERS = ("osqp", "closed_form")
@@ -105,8 +105,6 @@ class CLFCBFQP:
     """
 
     def __init__(self, clf: CLFParams, u_min: float, u_max: float, eps: float = 1e-10, max_iter: int = 20000):
-        import osqp
-
         self.clf = clf
         self.u_min, self.u_max = float(u_min), float(u_max)
         # objective 1/2 x^T P x with P = diag(2, 2p) -> u^2 + p slack^2
@@ -116,27 +114,10 @@ class CLFCBFQP:
         A = sp.csc_matrix((self._Ax.copy(), np.array([0, 1, 2, 0]), np.array([0, 3, 4])), shape=(3, 2))
         self._l = np.array([-np.inf, 0.0, self.u_min])
         self._u = np.array([0.0, np.inf, self.u_max])
-        self._solver = osqp.OSQP()
-        self._solver.setup(
-            P,
-            np.zeros(2),
-            A,
-            self._l.copy(),
-            self._u.copy(),
-            verbose=False,
-            eps_abs=eps,
-            eps_rel=eps,
-            eps_prim_inf=1e-9,
-            eps_dual_inf=1e-9,
-            polishing=False,
-            warm_starting=True,
-            max_iter=max_iter,
-            rho=0.1,
-        )
+        self._solver = make_osqp(P, np.zeros(2), A, self._l.copy(), self._u.copy(), eps=eps, max_iter=max_iter)
 
     def reset(self) -> None:
-        self._solver.update_settings(rho=0.1)
-        self._solver.warm_start(x=np.zeros(2), y=np.zeros(3))
+        reset_osqp(self._solver, 2, 3)
 
     def solve(self, w: float, c: float, a: float, b: float) -> tuple[float, float, bool]:
         if a == 0.0 and b > 0.0:
