@@ -127,6 +127,9 @@ class KnotRoad(RoadProfile):
         self.theta_knots = th_arr
         self._s = s_arr.tolist()
         self._th = th_arr.tolist()
+        sk, tk = self._s, self._th
+        inner = [(sk[i - 1], sk[i] - sk[i - 1], tk[i - 1], tk[i] - tk[i - 1]) for i in range(1, len(sk))]
+        self._segments = [(sk[0], math.inf, tk[0], 0.0), *inner, (sk[-1], math.inf, tk[-1], 0.0)]
         self._smooth = self.interpolation == "smooth"
         if len(s_arr) > 1:
             slopes = np.abs(np.diff(th_arr)) / np.diff(s_arr)
@@ -149,18 +152,13 @@ class KnotRoad(RoadProfile):
     def grade(self, s):
         if isinstance(s, np.ndarray):
             return self._grade_array(s)
-        knots = self._s
-        i = bisect.bisect_right(knots, s)
-        if i == 0:
-            return self._th[0]
-        if i == len(knots):
-            return self._th[-1]
-        s0 = knots[i - 1]
-        tau = (s - s0) / (knots[i] - s0)
+        # segment i-1 -> i as (s0, length, theta0, dtheta); the end segments have infinite
+        # length and no change, so positions outside the knots get the end grades
+        s0, length, th0, dth = self._segments[bisect.bisect_right(self._s, s)]
+        tau = (s - s0) / length
         if self._smooth:
             tau = tau * tau * (3.0 - 2.0 * tau)
-        th0 = self._th[i - 1]
-        return th0 + (self._th[i] - th0) * tau
+        return th0 + dth * tau
 
     def _grade_array(self, s: np.ndarray) -> np.ndarray:
         sk, tk = self.s_knots, self.theta_knots

@@ -286,10 +286,13 @@ class GradedACCEnv(gym.Env):
         return self._obs(), float(terms[0]), bool(collided), False, self._info(u, jerk, collided, terms)
 
     def _check_action(self, action) -> float:
-        a = np.asarray(action, dtype=np.float64)
-        if a.shape not in ((1,), ()):
-            raise ValueError(f"action must have shape (1,), got shape {a.shape}")
-        x = float(a.reshape(-1)[0])
+        if type(action) is np.ndarray and action.shape == (1,):  # the common case, fast
+            x = float(action[0])
+        else:
+            a = np.asarray(action, dtype=np.float64)
+            if a.shape not in ((1,), ()):
+                raise ValueError(f"action must have shape (1,), got shape {a.shape}")
+            x = float(a.reshape(-1)[0])
         if not math.isfinite(x):
             raise ValueError(f"action must be finite, got {x!r}")
         return min(max(x, -1.0), 1.0)
