@@ -72,3 +72,22 @@ def test_ppo_learns_on_the_adapter_and_logs_episodes():
 def test_adapter_rejects_bad_layer():
     with pytest.raises(ValueError, match="layer"):
         make_sb3_vecenv(2, layer="shield")
+
+
+def test_sb3_infos_carry_collision_and_jerk_like_the_scalar_env():
+    from dopcbf_gym.vector import make_sb3_vecenv
+
+    venv = make_sb3_vecenv(
+        2, layer="none", seed=0, env_kwargs={"road": "flat", "initial_gap": 8.0, "initial_speed": 25.0}
+    )
+    venv.reset()
+    full = np.ones((2, 1), dtype=np.float32)
+    _, _, done, infos = venv.step(full)
+    assert infos[0]["jerk"] == pytest.approx(0.3 * 9.81 / 0.1) and infos[0]["collision"] is False
+    for _ in range(100):
+        _, _, done, infos = venv.step(full)
+        if done.any():
+            break
+    i = int(np.flatnonzero(done)[0])
+    assert infos[i]["collision"] is True and infos[i]["cost"] == 1.0
+    venv.close()

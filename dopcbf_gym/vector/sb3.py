@@ -14,6 +14,9 @@ from dopcbf_gym import _validate as V
 from dopcbf_gym.vector.engine import FILTERS
 from dopcbf_gym.vector.vector_env import GradedACCVectorEnv
 
+#: per-step info keys handed to SB3 callbacks (as the scalar env's info has them)
+_STEP_KEYS = ("cost", "collision", "jerk")
+
 
 class GradedACCSB3VecEnv(VecEnv):
     """SB3 view of a :class:`GradedACCVectorEnv` (run internally in ``SameStep`` autoreset mode).
@@ -66,20 +69,21 @@ class GradedACCSB3VecEnv(VecEnv):
         done = terminated | truncated
         self._ep_ret += reward
         self._ep_len += 1
-        cost = info["cost"].tolist()
+        per_env = {k: info[k].tolist() for k in _STEP_KEYS}
+        infos = [{k: per_env[k][i] for k in _STEP_KEYS} for i in range(self.num_envs)]
         sf = info.get("safety_filter")
         if sf is not None:
-            infos = [{"cost": c, "intervened": iv} for c, iv in zip(cost, sf["intervened"].tolist(), strict=True)]
-        else:
-            infos = [{"cost": c} for c in cost]
+            for d, iv in zip(infos, sf["intervened"].tolist(), strict=True):
+                d["intervened"] = iv
         if done.any():
             final_obs = info["final_obs"]
-            final_cost = info["final_info"]["cost"]
+            final_info = info["final_info"]
             final_sf = info["final_info"].get("safety_filter")
             elapsed = round(time.time() - self._t0, 6)
             for i in np.flatnonzero(done):
                 d = infos[i]
-                d["cost"] = float(final_cost[i])  # the step that ended the episode, not the reset
+                for k in _STEP_KEYS:  # the step that ended the episode, not the reset
+                    d[k] = final_info[k][i].item()
                 if final_sf is not None:
                     d["intervened"] = bool(final_sf["intervened"][i])
                 d["terminal_observation"] = final_obs[i]
