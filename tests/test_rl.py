@@ -346,7 +346,9 @@ def test_shipped_policies_are_small_complete_and_trained_with_the_repo_hyperpara
             assert (run / f).exists(), (name, f)
         cfg = yaml.safe_load((run / "config.yaml").read_text())
         assert cfg["timesteps"] == hp["n_timesteps"] and cfg["n_envs"] == hp["n_envs"]
-        expect = {k: v for k, v in hp.items() if k not in ("n_timesteps", "n_envs", "checkpoint_freq", "env_kwargs")}
+        assert cfg["engine"] == hp.get("engine", "scalar")
+        special = ("n_timesteps", "n_envs", "engine", "checkpoint_freq", "env_kwargs")
+        expect = {k: v for k, v in hp.items() if k not in special}
         assert cfg["hyperparams"] == expect, name
         log = rl.read_training_log(run / "training_log.csv")
         assert log["timesteps"][-1] >= hp["n_timesteps"]

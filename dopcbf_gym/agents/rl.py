@@ -61,7 +61,9 @@ TRAIN_SEED_STRIDE = 1000
 EVAL_SEED_BASE = 1_000_000
 MAX_TRAIN_SEED = EVAL_SEED_BASE // TRAIN_SEED_STRIDE - 1
 # keys of the hyperparameter file that are not PPO arguments
-SPECIAL_KEYS = ("n_timesteps", "n_envs", "policy", "normalize", "normalize_kwargs", "env_kwargs", "checkpoint_freq")
+SPECIAL_KEYS = (
+    "n_timesteps", "n_envs", "engine", "policy", "normalize", "normalize_kwargs", "env_kwargs", "checkpoint_freq",
+)  # fmt: skip
 RUN_FILES = ("config.yaml", "versions.json", "model.zip", "training_log.csv", "obs_norm.json", "train_info.json")
 
 
@@ -133,8 +135,8 @@ def make_vec_env(
                 "engine='batched' needs dopcbf_gym.vector.make_sb3_vecenv (the native batched engine), "
                 f"which is not available in this installation ({exc}); use engine='scalar'"
             ) from exc
-        if intervention_penalty:
-            raise ValueError("intervention_penalty is only supported with engine='scalar'")
+        if intervention_penalty:  # the batched engine applies it exactly as the wrapper does
+            env_kwargs["intervention_penalty"] = float(intervention_penalty)
         return make_sb3_vecenv(
             n_envs,
             layer=filter,
@@ -475,7 +477,7 @@ def resolve_config(
     seed: int = 0,
     timesteps: int | None = None,
     n_envs: int | None = None,
-    engine: str = "scalar",
+    engine: str | None = None,
     intervention_penalty: float = 0.0,
     hyperparams_file: str | os.PathLike | None = None,
     env_id: str = ENV_ID,
@@ -490,6 +492,7 @@ def resolve_config(
     hp.update(dict(overrides or {}))
     n_timesteps = int(hp.pop("n_timesteps", 100_000))
     hp_n_envs = int(hp.pop("n_envs", 4))
+    hp_engine = hp.pop("engine", "scalar")
     ck = int(hp.pop("checkpoint_freq", 20_000))
     ekw = dict(hp.pop("env_kwargs", None) or {})
     ekw.update(dict(env_kwargs or {}))
@@ -498,7 +501,7 @@ def resolve_config(
         seed=seed,
         timesteps=int(timesteps) if timesteps is not None else n_timesteps,
         n_envs=int(n_envs) if n_envs is not None else hp_n_envs,
-        engine=engine,
+        engine=engine if engine is not None else hp_engine,
         intervention_penalty=float(intervention_penalty),
         checkpoint_freq=int(checkpoint_freq) if checkpoint_freq is not None else ck,
         env_id=env_id,
@@ -529,7 +532,7 @@ def train(
     n_envs: int | None = None,
     run_dir: str | os.PathLike | None = None,
     *,
-    engine: str = "scalar",
+    engine: str | None = None,
     intervention_penalty: float = 0.0,
     hyperparams_file: str | os.PathLike | None = None,
     env_id: str = ENV_ID,

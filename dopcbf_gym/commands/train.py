@@ -29,7 +29,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--timesteps", type=int, default=None, help="env steps (default: the hyperparameter file)")
     parser.add_argument("--n-envs", type=int, default=None, help="parallel envs (default: the hyperparameter file)")
     parser.add_argument(
-        "--engine", choices=ENGINES, default="scalar", help="DummyVecEnv of envs, or the batched engine"
+        "--engine",
+        choices=ENGINES,
+        default=None,
+        help="DummyVecEnv of envs, or the batched engine (default: the hyperparameter file's, else scalar)",
     )
     parser.add_argument(
         "--hyperparams", default=None, help="YAML keyed by env id (default: dopcbf_gym/hyperparams/ppo.yml)"

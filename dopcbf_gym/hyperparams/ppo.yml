@@ -1,18 +1,19 @@
 # PPO hyperparameters keyed by env id (the rl-baselines3-zoo layout).
 # Keys other than the special ones below are passed to stable_baselines3.PPO unchanged.
-# Special keys: n_timesteps, n_envs, policy, normalize (VecNormalize on observations),
+# Special keys: n_timesteps, n_envs, engine (scalar | batched), policy, normalize (VecNormalize on observations),
 # normalize_kwargs, env_kwargs (passed to GradedACCEnv), checkpoint_freq [env steps].
 # The shipped policies (dopcbf_gym/data/policies) were trained with exactly these values.
 dopcbf_gym/GradedACC-v0:
-  n_timesteps: 100000
-  n_envs: 4
+  n_timesteps: 1000000
+  n_envs: 16
+  engine: batched       # the native batched engine (same envs as DummyVecEnv, tested step by step)
   policy: MlpPolicy
   normalize: true
   normalize_kwargs:
     norm_obs: true
     norm_reward: false
-  checkpoint_freq: 20000
-  n_steps: 512          # per env: 2048 steps per rollout
+  checkpoint_freq: 100000
+  n_steps: 512          # per env: 8192 steps per rollout
   batch_size: 256
   n_epochs: 10
   gamma: 0.99

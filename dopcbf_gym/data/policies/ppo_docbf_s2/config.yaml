@@ -1,12 +1,12 @@
 filter: docbf
 seed: 2
-timesteps: 100000
-n_envs: 4
-engine: scalar
+timesteps: 1000000
+n_envs: 16
+engine: batched
 intervention_penalty: 0.0
-checkpoint_freq: 20000
+checkpoint_freq: 100000
 env_id: dopcbf_gym/GradedACC-v0
-hyperparams_file: /work/wt-rl/dopcbf_gym/hyperparams/ppo.yml
+hyperparams_file: /work/main/dopcbf_gym/hyperparams/ppo.yml
 hyperparams:
   policy: MlpPolicy
   normalize: true
