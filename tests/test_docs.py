@@ -17,3 +17,14 @@ def test_readme_promises_two_commands_and_ci_runs_the_readme_test_command():
     assert "make        # set up" in readme and "make test   #" in readme
     ci = (ROOT / ".ci" / "run").read_text()
     assert "make test" in ci
+
+
+def test_readme_minimal_example_runs_and_its_assertion_holds():
+    readme = (ROOT / "README.md").read_text()
+    start = readme.index("## Minimal example")
+    code = readme[
+        readme.index("```python", start) + len("```python") : readme.index("```", readme.index("```python", start) + 9)
+    ]
+    namespace: dict = {}
+    exec(compile(code, "README.md", "exec"), namespace)  # noqa: S102  (the project's own README)
+    assert namespace["info"]["safety_filter"]["layer"] == "dopcbf"
