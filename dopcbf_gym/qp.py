@@ -210,9 +210,4 @@ class ScalarFilterQP:
         return res._replace(u=float(res.u[0]))
 
 
-def constraint_residual(u, a, b) -> float:
-    """``a u - b`` (>= 0 when the barrier row holds)."""
-    return float(a * u - b) if not isinstance(u, np.ndarray) else a * u - b
-
-
-__all__ = ["OSQPProjector", "QPResult", "ScalarFilterQP", "project_1d", "constraint_residual", "SOLVERS"]
+__all__ = ["OSQPProjector", "QPResult", "ScalarFilterQP", "project_1d", "SOLVERS"]

@@ -21,6 +21,18 @@ FIELDS = (
 )  # fmt: skip
 
 
+# columns copied from the env's info, and (with a filter) from info["safety_filter"]
+_ENV_COLUMNS = ("t", "s", "D", "v", "v_lead", "theta", "d", "h_true", "cost")
+_FILTER_COLUMNS = {
+    "u": "u_applied",
+    "u_agent": "u_agent",
+    "theta_hat": "theta_hat",
+    "d_hat": "d_hat",
+    "h": "h",
+    "iota": "iota",
+}
+
+
 @dataclass
 class Trajectory:
     """Time series of one episode (arrays of equal length, one entry per step).
@@ -105,23 +117,12 @@ def rollout(
         obs, reward, terminated, truncated, info = env.step(action)
         n += 1
         sf = info.get("safety_filter")
-        cols["t"].append(info["t"])
-        cols["s"].append(info["s"])
-        cols["D"].append(info["D"])
-        cols["v"].append(info["v"])
-        cols["v_lead"].append(info["v_lead"])
-        cols["theta"].append(info["theta"])
-        cols["d"].append(info["d"])
-        cols["h_true"].append(info["h_true"])
+        for k in _ENV_COLUMNS:
+            cols[k].append(info[k])
         cols["reward"].append(float(reward))
-        cols["cost"].append(info["cost"])
         if sf is not None:
-            cols["u"].append(sf["u_applied"])
-            cols["u_agent"].append(sf["u_agent"])
-            cols["theta_hat"].append(sf["theta_hat"])
-            cols["d_hat"].append(sf["d_hat"])
-            cols["h"].append(sf["h"])
-            cols["iota"].append(sf["iota"])
+            for k, key in _FILTER_COLUMNS.items():
+                cols[k].append(sf[key])
             cols["intervened"].append(sf["intervened"] and sf["layer"] != "none")
             cols["feasible"].append(sf["feasible"] or sf["layer"] == "none")  # only a filter can be infeasible
             cols["solve_time"].append(math.nan if sf["solve_time"] is None else sf["solve_time"])

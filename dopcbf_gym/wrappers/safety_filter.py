@@ -81,7 +81,6 @@ class SafetyFilter(gym.Wrapper):
         self.intervention_penalty = V.nonnegative("intervention_penalty", intervention_penalty)
         self.intervention_tol = V.nonnegative("intervention_tol", intervention_tol)
         self.timing = bool(timing)
-        p = self.filter_model.params
         self.barrier = ACCBarrier("dopcbf" if self.layer == "none" else self.layer, self.filter_model, self.gains)
         self.observer = RoadGradeObserver(
             self.filter_model,
@@ -93,7 +92,6 @@ class SafetyFilter(gym.Wrapper):
         # the plant's true input bounds (the agent's action space maps onto them)
         pm = iface.acc_model.params
         self.qp = ScalarFilterQP(float(pm.u_min), float(pm.u_max), solver=self.solver)
-        self._u_min = float(p.u_min)
         self._needs_reset = True
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
