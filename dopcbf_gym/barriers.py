@@ -52,9 +52,13 @@ class CBFGains:
     | `alpha` | 1/s | class-K gain: `h_dot >= -alpha h + iota` |
     | `sigma` | m s^4/m^2 | weight of the observer-error term `sigma V_e` in `h - sigma V_e` |
     | `nu` | 1/s | Young's-inequality weight, `0 < nu < 2 l` |
-    | `omega` | m/s^3 | assumed constant bound on `abs(d_dot)` (the paper: 0) |
+    | `omega` | m/s^3 | constant part of the bound on `abs(d_dot)` (the paper: 0) |
     | `observer_gain` | 1/s | observer gain `l` (the paper's `L = [3, 3]`) |
-    | `kappa_max` | rad/m | largest road-grade rate `abs(dtheta/ds)` assumed; adds the state-dependent bound `g kappa_max v` |
+    | `kappa_max` | rad/m | road-grade rate `abs(dtheta/ds)` the bound covers: adds the state-dependent `g kappa_max v` |
+
+    The defaults are certified for every road generator the package ships (`kappa_max` =
+    :data:`KAPPA_MAX_SHIPPED_ROADS`); :meth:`paper` is the paper's `omega = 0` design, exact only
+    on constant grades. See :mod:`dopcbf_gym.envelope` for the envelope these gains certify.
 
     Derived: `alpha_d = l - nu/2` [1/s]; needs `2 alpha_d > alpha`. The disturbance-rate bound
     used at speed `v` is :meth:`omega_at` `= omega + g kappa_max v`: with `d = -g sin(theta(s))`,
@@ -68,7 +72,7 @@ class CBFGains:
     nu: float = 1.0
     omega: float = 0.0
     observer_gain: float = 3.0
-    kappa_max: float = 0.0
+    kappa_max: float = KAPPA_MAX_SHIPPED_ROADS
 
     def __post_init__(self) -> None:
         for name in ("alpha", "sigma", "nu", "observer_gain"):
@@ -97,6 +101,11 @@ class CBFGains:
         the three-section road: 0.0045 rad/m).
         """
         return cls(kappa_max=kappa_max, **changes)
+
+    @classmethod
+    def paper(cls, **changes) -> CBFGains:
+        """The paper's design: ``omega = 0`` (the grade assumed constant), no state-dependent bound."""
+        return cls(**{"omega": 0.0, "kappa_max": 0.0, **changes})
 
     def omega_at(self, v: ArrayLike, g: float = 9.81) -> ArrayLike:
         """The disturbance-rate bound ``omega + g kappa_max |v|`` [m/s^3] at speed ``v`` [m/s]."""

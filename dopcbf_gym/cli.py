@@ -17,6 +17,7 @@ COMMANDS = {
     "bench": "dopcbf_gym.commands.bench",  # speed benchmarks
     "highway": "dopcbf_gym.commands.highway",  # the filter on highway-env traffic
     "sweep": "dopcbf_gym.commands.sweep",  # grids of jobs, locally or on Ray
+    "stress": "dopcbf_gym.commands.stress",  # the filter against adversarial roads, agents and leaders
 }
 
 

@@ -40,6 +40,17 @@ class SafetyInterface(Protocol):
     def accel_to_action(self, u: float) -> np.ndarray: ...
 
 
+@runtime_checkable
+class DeclaresRoad(Protocol):
+    """Optional: an env that knows its road tells the filter its bounds (read at every reset).
+
+    `road_bounds()` returns `(theta_lo, theta_hi, grade_rate)`: the road's smallest and
+    largest grade [rad] and its largest `abs(dtheta/ds)` [rad/m], or `None` when unknown.
+    """
+
+    def road_bounds(self) -> tuple[float, float, float] | None: ...
+
+
 def piecewise_action_to_accel(a: float, u_min: float, u_max: float) -> float:
     """Map a normalised action in ``[-1, 1]`` to ``[u_min, u_max]`` with ``0 -> 0``.
 

@@ -44,6 +44,11 @@ class RoadProfile(ABC):
     def describe(self) -> dict[str, Any]:
         """JSON-serialisable description (kind and parameters)."""
 
+    def bounds(self) -> tuple[float, float, float]:
+        """``(theta_lo, theta_hi, grade_rate)``: the grade range [rad] and the largest ``abs(dtheta/ds)`` [rad/m]."""
+        lo, hi = self.theta_range
+        return float(lo), float(hi), float(self.max_grade_rate)
+
     def disturbance_rate_bound(self, v_max: float, g: float = 9.81) -> float:
         """Bound ``omega`` [m/s^3] on ``|d_dot|`` for speeds up to ``v_max`` [m/s]."""
         return g * self.max_grade_rate * V.nonnegative("v_max", v_max)
@@ -326,6 +331,49 @@ class RoadBatch:
                 self._smooth = smooth == {"smooth"}
                 self._rows = np.arange(self.n)
                 self._segments()
+        if self._mode == "loop" and all(
+            isinstance(r, ConstantGrade) or (isinstance(r, KnotRoad) and len(r.s_knots) > 1) for r in roads
+        ):
+            self._mode = "ragged"
+            self._ragged_tables()
+
+    def _ragged_tables(self) -> None:
+        """Tables for roads of different knots: every row's knots in one sorted key array.
+
+        Row ``i``'s position ``s`` (clipped to its knots) maps to the key ``i * span + s - base``,
+        so one ``searchsorted`` over all rows' knot keys finds every row's segment; ``tau`` is
+        then formed from the row's own knots, so the offsets cost no precision in the grade.
+        """
+        knots, grades, smooth = [], [], []
+        for r in self.roads:
+            if isinstance(r, ConstantGrade):
+                knots.append(np.array([0.0, 1.0]))
+                grades.append(np.array([r.theta, r.theta]))
+                smooth.append(False)
+            else:
+                knots.append(r.s_knots)
+                grades.append(r.theta_knots)
+                smooth.append(r.interpolation == "smooth")
+        lens = np.array([len(k) for k in knots])
+        start = np.concatenate([[0], np.cumsum(lens)[:-1]])
+        base = min(float(k[0]) for k in knots)
+        span = max(float(k[-1]) for k in knots) - base + 1.0
+        flat_s = np.concatenate(knots)
+        flat_th = np.concatenate(grades)
+        row = np.repeat(np.arange(self.n), lens)
+        self._r_keys = row * span + (flat_s - base)
+        self._r_base, self._r_span = base, span
+        self._r_first = np.array([k[0] for k in knots])
+        self._r_last = np.array([k[-1] for k in knots])
+        self._r_lo = start
+        self._r_hi = start + lens - 2  # the last segment's start
+        nxt = np.minimum(np.arange(len(flat_s)) + 1, len(flat_s) - 1)
+        self._r_s0 = flat_s
+        self._r_len = np.where(flat_s[nxt] > flat_s, flat_s[nxt] - flat_s, 1.0)
+        self._r_t0 = flat_th
+        self._r_dth = flat_th[nxt] - flat_th
+        self._r_smooth = np.repeat(np.array(smooth), lens)
+        self._r_offset = np.arange(self.n) * span - base
 
     def _segments(self) -> None:
         """Flat per-segment tables for the fast lookup: start grade, grade step, start, 1/length."""
@@ -367,6 +415,14 @@ class RoadBatch:
                 tau = tau * tau * (3.0 - 2.0 * tau)
             j += self._off
             return self._t0.take(j) + self._dth.take(j) * tau
+        if self._mode == "ragged":
+            sc = np.minimum(np.maximum(s, self._r_first), self._r_last)
+            j = np.searchsorted(self._r_keys, sc + self._r_offset, side="right") - 1
+            np.minimum(np.maximum(j, self._r_lo, out=j), self._r_hi, out=j)
+            tau = (s - self._r_s0.take(j)) / self._r_len.take(j)
+            np.minimum(np.maximum(tau, 0.0, out=tau), 1.0, out=tau)
+            tau = np.where(self._r_smooth.take(j), tau * tau * (3.0 - 2.0 * tau), tau)
+            return self._r_t0.take(j) + self._r_dth.take(j) * tau
         return np.array([float(r.grade(float(x))) for r, x in zip(self.roads, s, strict=True)])
 
     def __call__(self, s: np.ndarray) -> np.ndarray:

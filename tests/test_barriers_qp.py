@@ -24,7 +24,7 @@ def test_gradients_match_finite_differences(model, kind):
 
 
 def test_hand_computed_dopcbf_terms(model):
-    g = CBFGains(alpha=1.0, sigma=5.0, nu=1.0, omega=0.5, observer_gain=3.0)
+    g = CBFGains(alpha=1.0, sigma=5.0, nu=1.0, omega=0.5, observer_gain=3.0, kappa_max=0.0)
     bar = ACCBarrier("dopcbf", model, g)
     D, v, vl, dh = 70.0, 20.0, 20.0, -0.5
     den = 0.8 * 9.81 + 0.5

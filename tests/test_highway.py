@@ -11,6 +11,8 @@ import numpy as np
 import pytest
 
 import dopcbf_gym  # noqa: F401 (registers the envs)
+from dopcbf_gym.barriers import CBFGains
+from dopcbf_gym.envelope import EnvelopeWarning
 from dopcbf_gym.envs.highway_graded import HighwayDriverPolicy, HighwayGradedEnv
 from dopcbf_gym.interface import SafetyInterface
 from dopcbf_gym.metrics import aggregate, cut_in_violation_mask, summarize
@@ -289,12 +291,17 @@ def test_observer_lag_needs_the_omega_margin_on_fast_grade_changes():
     # seed 98 (found by `dopcbf highway`): the grade falls by 0.07 rad in 1.4 s while the ego
     # rides the barrier; with the paper's omega = 0 the observer's lag lets h_true dip by ~1 cm
     # (the filter's own barrier, at the estimated grade, stays >= 0); a bound omega = 0.5 m/s^3
-    # on |d_dot| in iota removes the violation
+    # on |d_dot| in iota removes the violation, and so does the default (certified) filter
     runs = {}
     for omega in (0.0, 0.5):
-        env = SafetyFilter(HighwayGradedEnv(duration=16.0), gains={"omega": omega}, solver="closed_form")
+        with pytest.warns(EnvelopeWarning, match="do not cover"):
+            env = SafetyFilter(HighwayGradedEnv(duration=16.0), gains=CBFGains.paper(omega=omega), solver="closed_form")
         runs[omega] = rollout(env, full_throttle, seed=98)
+    runs["default"] = rollout(
+        SafetyFilter(HighwayGradedEnv(duration=16.0), solver="closed_form"), full_throttle, seed=98
+    )
     lagged = runs[0.0]
     assert -0.05 < lagged["h_true"].min() < 0.0
     assert lagged["h"].min() >= -1e-6 and not lagged.collided
     assert runs[0.5]["h_true"].min() > 0.0
+    assert runs["default"]["h_true"].min() > 0.0

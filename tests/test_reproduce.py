@@ -68,14 +68,22 @@ def test_batched_study_matches_the_scalar_osqp_path():
                 assert sb[key] == pytest.approx(ref.summary[key], rel=1e-6, abs=1e-8), key
 
 
-def test_certified_preset_takes_omega_from_the_road():
+def test_presets_take_their_bound_from_the_road():
     road = three_section_road()
     cfg = ExperimentConfig(preset="certified", v_max=30.0)
-    g = effective_gains(cfg.gains, "certified", road, 30.0, 9.81)
-    assert g.omega == pytest.approx(9.81 * road.max_grade_rate * 30.0)
-    assert effective_gains(cfg.gains, "paper", road, 30.0, 9.81).omega == 0.0
+    const = effective_gains(cfg.gains, "certified_constant", road, 30.0, 9.81)
+    assert const.omega == pytest.approx(9.81 * road.max_grade_rate * 30.0) and const.kappa_max == 0.0
+    state = effective_gains(cfg.gains, "certified", road, 30.0, 9.81)
+    assert state.omega == 0.0 and state.kappa_max == road.max_grade_rate
+    # the state-dependent bound equals the constant one at v_max and is smaller below it
+    assert state.omega_at(30.0) == pytest.approx(const.omega_at(30.0))
+    assert state.omega_at(20.0) < const.omega_at(20.0)
+    paper = effective_gains(cfg.gains, "paper", road, 30.0, 9.81)
+    assert paper.omega == 0.0 and paper.kappa_max == 0.0
+    st = StudyConfig(roads=3, experiment=ExperimentConfig(road="random", preset="certified_constant"))
+    assert 0.0 < st.gains().omega <= 9.81 * st.max_grade_rate * 30.0 + 1e-12
     st = StudyConfig(roads=3, experiment=ExperimentConfig(road="random", preset="certified"))
-    assert 0.0 < st.omega() <= 9.81 * st.max_grade_rate * 30.0 + 1e-12
+    assert 0.9 * st.max_grade_rate < st.gains().kappa_max <= st.max_grade_rate
 
 
 class _StopError(Exception):

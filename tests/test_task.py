@@ -231,7 +231,7 @@ def test_certified_dopcbf_keeps_full_throttle_safe_with_every_leader():
 def test_the_papers_omega_zero_design_is_not_certified_on_the_acc_task():
     """With omega = 0 (the paper's constant-grade design) full throttle leaves the true safe set on
     some road of the acc task (observer lag on a changing grade); the certified gains do not."""
-    worst, collisions = _worst_h(CBFGains(), range(200))
+    worst, collisions = _worst_h(CBFGains.paper(), range(200))
     assert collisions == 0 and worst < 0.0
 
 
@@ -242,7 +242,7 @@ def test_state_dependent_bound_enters_iota_and_the_observer_bound():
     m = ACCModel()
     g = CBFGains.certified()
     assert g.omega_at(20.0) == pytest.approx(9.81 * 0.0045 * 20.0)
-    b0 = ACCBarrier("dopcbf", m, CBFGains()).terms(80.0, 20.0, 20.0, 0.0)
+    b0 = ACCBarrier("dopcbf", m, CBFGains.paper()).terms(80.0, 20.0, 20.0, 0.0)
     b1 = ACCBarrier("dopcbf", m, g).terms(80.0, 20.0, 20.0, 0.0)
     assert b1.iota - b0.iota == pytest.approx(g.sigma * g.omega_at(20.0) ** 2 / (2 * g.nu))
     with pytest.raises(ValueError, match="kappa_max"):

@@ -38,9 +38,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="results/reproduce", help="output directory (default results/reproduce)")
     parser.add_argument(
         "--preset",
-        choices=("paper", "certified"),
+        choices=("paper", "certified", "certified_constant"),
         default="paper",
-        help="paper: omega = 0 as in the paper; certified: omega = the roads' bound on |d_dot|",
+        help="paper: omega = 0 as in the paper; certified: omega(v) = g kappa v with the roads' grade rate kappa; "
+        "certified_constant: omega = the roads' bound on |d_dot| at v_max",
     )
     parser.add_argument("--sigmas", type=_sigmas, default=(0.5, 5.0, 50.0), help="sigma values of the sigma study")
     parser.add_argument("--chunk-size", type=positive_int, default=200, help="roads per batch and checkpoint file")

@@ -249,6 +249,11 @@ class GradedACCEnv(gym.Env):
     def safety_measurement(self) -> tuple[float, float, float]:
         return self.D, self.v, self.v_lead
 
+    def road_bounds(self) -> tuple[float, float, float] | None:
+        """The current road's grade range [rad] and largest grade rate [rad/m] (:class:`DeclaresRoad`)."""
+        road = getattr(self, "road", None)
+        return None if road is None else road.bounds()
+
     def action_to_accel(self, action) -> float:
         return piecewise_action_to_accel(self._check_action(action), self._u_min, self._u_max)
 

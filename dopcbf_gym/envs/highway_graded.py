@@ -370,6 +370,11 @@ class HighwayGradedEnv(AbstractEnv):
     def safety_measurement(self) -> tuple[float, float, float]:
         return self._meas
 
+    def road_bounds(self) -> tuple[float, float, float] | None:
+        """The current road's grade range [rad] and largest grade rate [rad/m] (:class:`DeclaresRoad`)."""
+        profile = getattr(self, "profile", None)
+        return None if profile is None else profile.bounds()
+
     @property
     def leader(self):
         """The highway-env vehicle the ego follows (None if none ahead on its lane)."""

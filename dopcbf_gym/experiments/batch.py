@@ -21,7 +21,7 @@ import numpy as np
 from dopcbf_gym.agents.nominal import clf_cbf_closed_form, clf_unconstrained
 from dopcbf_gym.barriers import ACCBarrier, CBFGains, true_barrier
 from dopcbf_gym.envs.rewards import RewardConfig, reward_terms
-from dopcbf_gym.experiments.runner import ExperimentConfig
+from dopcbf_gym.experiments.runner import ExperimentConfig, effective_gains
 from dopcbf_gym.model import ACCModel
 from dopcbf_gym.observer import discrete_gain, road_grade_observer_step, theta_from_disturbance
 from dopcbf_gym.roads import RoadBatch, RoadProfile
@@ -40,7 +40,8 @@ def simulate_batch(
 ) -> list[Trajectory]:
     """Run ``cfg`` (its ``layer``, ``dt``, horizon, gains, CLF) on every road; one trajectory each.
 
-    ``gains`` overrides ``cfg.gains`` (pass the preset's effective gains). ``full`` records
+    ``gains`` overrides the preset's gains (default: :func:`effective_gains` of ``cfg.preset`` for
+    the batch's fastest-changing road, which is the road's own on a batch of one). ``full`` records
     the extra columns :data:`EXTRA` as well (more memory: 8 bytes per road, step and column).
     Uses the closed-form QP (the same solution as OSQP, see the tests).
     """
@@ -49,7 +50,9 @@ def simulate_batch(
     if cfg.layer == "none":
         raise ValueError("simulate_batch needs a safety layer (cbf, docbf, dopcbf, robust), got 'none'")
     batch = roads if isinstance(roads, RoadBatch) else RoadBatch(roads)
-    gains = cfg.gains if gains is None else gains
+    if gains is None:  # one set of gains for the batch: the preset's for its fastest-changing road
+        worst = max(batch.roads, key=lambda r: r.max_grade_rate)
+        gains = effective_gains(cfg.gains, cfg.preset, worst, cfg.v_max, cfg.params.g)
     model = ACCModel(cfg.params)
     p = model.params
     barrier = ACCBarrier(cfg.layer, model, gains)

@@ -53,6 +53,17 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     return path
 
 
+def replace_between_markers(path: str | os.PathLike, start: str, end: str, body: str) -> Path:
+    """Replace the text between the lines ``start`` and ``end`` of a file with ``body`` (atomically)."""
+    path = Path(path)
+    text = path.read_text()
+    if start not in text or end not in text:
+        raise ValueError(f"{path} has no generated-section markers ({start!r} ... {end!r})")
+    head, rest = text.split(start, 1)
+    _, tail = rest.split(end, 1)
+    return atomic_write_text(path, head + start + "\n" + body.strip() + "\n" + end + tail)
+
+
 def atomic_write_json(path: str | os.PathLike, data: Any) -> Path:
     return atomic_write_text(path, json.dumps(jsonable(data), indent=1, sort_keys=True, allow_nan=False) + "\n")
 

@@ -183,13 +183,13 @@ def reproduce(opts: ReproduceOptions) -> dict[str, Any]:
 
         k = min(opts.check_roads, scfg.roads)
         sample = [scfg.road(i) for i in range(k)]
-        gains = scfg.experiment.gains.replace(omega=study["omega"])
+        gains = study["gains"]
         du, drms = 0.0, 0.0
         for layer in scfg.layers:
-            exp = scfg.experiment.replace(layer=layer, gains=gains, preset="paper", solver="osqp")
-            batch = simulate_batch(exp, sample)
+            exp = scfg.experiment.replace(layer=layer, solver="osqp")
+            batch = simulate_batch(exp, sample, gains=gains)
             for i, rd in enumerate(sample):
-                ref = run_experiment(exp, road=rd)
+                ref = run_experiment(exp, road=rd, gains=gains)
                 du = max(du, float(np.max(np.abs(ref.trajectory["u"] - batch[i]["u"]))))
                 drms = max(drms, abs(ref.summary["rms_jerk"] - study["layers"][layer][i]["rms_jerk"]))
         cross = {"roads": k, "layers": list(scfg.layers), "max_abs_du": du, "max_abs_drms": drms}

@@ -33,7 +33,9 @@ TIMESERIES_COLUMNS = (
     "t", "s", "D", "v", "u", "u_agent", "theta", "theta_hat", "d_hat", "h", "h_true", "iota", "intervened", "feasible",
 )  # fmt: skip
 
-PRESETS = ("paper", "certified")
+#: gain presets of an experiment (as the filter's, :data:`~dopcbf_gym.envelope.GAIN_PRESETS`, with
+#: the road's own grade rate as the envelope's ``kappa_max``)
+PRESETS = ("paper", "certified", "certified_constant")
 
 
 @dataclass(frozen=True)
@@ -47,9 +49,9 @@ class ExperimentConfig:
     | `horizon_s` | s | simulated time |
     | `dt` | s | control period (the paper's ode45 runs continuously; 0.01 s is close) |
     | `substeps` | - | RK4 sub-steps per period |
-    | `gains` | - | :class:`CBFGains` (its `omega` is replaced under the `certified` preset) |
+    | `gains` | - | :class:`CBFGains` (its `omega`/`kappa_max` are set by the preset) |
     | `clf` | - | :class:`CLFParams` of the nominal controller |
-    | `preset` | - | `"paper"` (`omega` as given, 0 by default) or `"certified"` (`omega` = the road's bound) |
+    | `preset` | - | `"paper"` (`omega` as given, 0 by default; no state-dependent bound), `"certified"` (`omega(v) = g kappa v` with the road's grade rate `kappa`) or `"certified_constant"` (`omega` = the road's bound at `v_max`) |
     | `v_max` | m/s | speed bound used to turn the road's grade-rate bound into `omega` |
     | `solver` | - | `"osqp"` or `"closed_form"` for the filter QP |
     | `warmup_s` | s | observer warm-up excluded from the RMS of du/dt |
@@ -96,12 +98,16 @@ class ExperimentConfig:
         return replace(self, **changes)
 
 
-def effective_gains(gains: CBFGains, preset: str, road: RoadProfile, v_max: float, g: float) -> CBFGains:
-    """The gains a preset uses on ``road``: ``certified`` sets ``omega`` to the road's ``|d_dot|`` bound."""
+def effective_gains(gains: CBFGains, preset: str, road: RoadProfile | None, v_max: float, g: float) -> CBFGains:
+    """The gains a preset uses on ``road`` (see :class:`ExperimentConfig`'s ``preset``)."""
     V.choice("preset", preset, PRESETS)
+    if preset == "paper":
+        return gains.replace(kappa_max=0.0)
+    if road is None:
+        raise ValueError(f"preset {preset!r} needs the road whose grade rate it certifies")
     if preset == "certified":
-        return gains.replace(omega=road.disturbance_rate_bound(v_max, g))
-    return gains
+        return gains.replace(kappa_max=road.max_grade_rate)
+    return gains.replace(omega=road.disturbance_rate_bound(v_max, g), kappa_max=0.0)
 
 
 @dataclass
@@ -138,8 +144,11 @@ class ExperimentResult:
         return np.minimum(bound, p.u_max)
 
 
-def build(cfg: ExperimentConfig, road: RoadProfile | None = None):
-    """The env, filter and nominal controller of an experiment (for custom loops)."""
+def build(cfg: ExperimentConfig, road: RoadProfile | None = None, gains: CBFGains | None = None):
+    """The env, filter and nominal controller of an experiment (for custom loops).
+
+    ``gains`` overrides the preset's (:func:`effective_gains`), as :func:`simulate_batch`'s does.
+    """
     road = make_road(cfg.road) if road is None else road
     env = GradedACCEnv(
         dt=cfg.dt,
@@ -152,17 +161,20 @@ def build(cfg: ExperimentConfig, road: RoadProfile | None = None):
         leader={"speed": cfg.leader_speed},
         reward="paper",
     )
-    gains = effective_gains(cfg.gains, cfg.preset, road, cfg.v_max, cfg.params.g)
+    if gains is None:
+        gains = effective_gains(cfg.gains, cfg.preset, road, cfg.v_max, cfg.params.g)
     filt = SafetyFilter(env, layer=cfg.layer, gains=gains, solver=cfg.solver, timing=cfg.timing)
     nominal = NominalController.behind(filt, cfg.clf)
     return env, filt, nominal, road, gains
 
 
-def run_experiment(cfg: ExperimentConfig, road: RoadProfile | None = None) -> ExperimentResult:
-    """Run ``cfg`` (optionally on a given road object) and summarise it."""
+def run_experiment(
+    cfg: ExperimentConfig, road: RoadProfile | None = None, gains: CBFGains | None = None
+) -> ExperimentResult:
+    """Run ``cfg`` (optionally on a given road object, with given gains) and summarise it."""
     if not isinstance(cfg, ExperimentConfig):
         raise TypeError(f"cfg must be an ExperimentConfig, got {type(cfg).__name__}")
-    _, filt, nominal, road, gains = build(cfg, road)
+    _, filt, nominal, road, gains = build(cfg, road, gains)
     traj = rollout(filt, nominal, seed=0, max_steps=cfg.steps)
     traj.meta.update(layer=cfg.layer, gains=gains, road=road.describe())
     sections = getattr(road, "sections", None)

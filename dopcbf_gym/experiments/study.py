@@ -22,10 +22,10 @@ from typing import Any
 import numpy as np
 
 from dopcbf_gym import _validate as V
-from dopcbf_gym.barriers import BARRIER_KINDS
+from dopcbf_gym.barriers import BARRIER_KINDS, CBFGains
 from dopcbf_gym.experiments.batch import simulate_batch
 from dopcbf_gym.experiments.io import atomic_write_json, jsonable
-from dopcbf_gym.experiments.runner import PRESETS, ExperimentConfig
+from dopcbf_gym.experiments.runner import PRESETS, ExperimentConfig, effective_gains
 from dopcbf_gym.metrics import summarize
 from dopcbf_gym.roads import KnotRoad, random_road
 from dopcbf_gym.sweep.executor import map_jobs
@@ -95,32 +95,33 @@ class StudyConfig:
     def chunks(self) -> list[tuple[int, int]]:
         return [(lo, min(lo + self.chunk_size, self.roads)) for lo in range(0, self.roads, self.chunk_size)]
 
-    def omega(self) -> float:
-        """``omega`` [m/s^3] the study uses: 0-as-given (``paper``) or the roads' largest ``|d_dot|`` bound."""
+    def gains(self) -> CBFGains:
+        """The gains the study uses on every road: the preset's (:func:`effective_gains`) for the
+        roads' largest grade rate (``certified``) or ``abs(d_dot)`` bound (``certified_constant``)."""
         e = self.experiment
         if e.preset == "paper":
-            return e.gains.omega
-        return max(self.road(i).disturbance_rate_bound(e.v_max, e.params.g) for i in range(self.roads))
+            return effective_gains(e.gains, "paper", None, e.v_max, e.params.g)
+        worst = max((self.road(i) for i in range(self.roads)), key=lambda r: r.max_grade_rate)
+        return effective_gains(e.gains, e.preset, worst, e.v_max, e.params.g)
 
-    def fingerprint(self, omega: float) -> str:
+    def fingerprint(self, gains: CBFGains) -> str:
         """Hash of everything that determines a road's result (not ``roads``: chunks stay valid)."""
         d = asdict(self)
         d.pop("roads")
         d.pop("chunk_size")
-        d["omega"] = omega
+        d["gains"] = asdict(gains)
         return hashlib.sha256(json.dumps(jsonable(d), sort_keys=True).encode()).hexdigest()[:16]
 
 
-def run_chunk(cfg: StudyConfig, lo: int, hi: int, omega: float) -> dict[str, Any]:
-    """Simulate roads ``lo..hi-1`` for every layer; per-road summaries (JSON-ready)."""
+def run_chunk(cfg: StudyConfig, lo: int, hi: int, gains: CBFGains) -> dict[str, Any]:
+    """Simulate roads ``lo..hi-1`` for every layer with ``gains``; per-road summaries (JSON-ready)."""
     roads = [cfg.road(i) for i in range(lo, hi)]
-    gains = cfg.experiment.gains.replace(omega=omega)
     per_layer = {}
     for layer in cfg.layers:
         exp = cfg.experiment.replace(layer=layer)
         trajs = simulate_batch(exp, roads, gains=gains)
         per_layer[layer] = [{k: summarize(tr, exp.warmup_s, g=exp.params.g)[k] for k in KEEP} for tr in trajs]
-    return {"lo": lo, "hi": hi, "omega": omega, "results": jsonable(per_layer)}
+    return {"lo": lo, "hi": hi, "omega": gains.omega, "kappa_max": gains.kappa_max, "results": jsonable(per_layer)}
 
 
 def _chunk_path(out_dir: Path, lo: int, hi: int) -> Path:
@@ -137,8 +138,8 @@ def _load_chunk(path: Path, fingerprint: str) -> dict[str, Any] | None:
 
 
 def _worker(args):
-    cfg, lo, hi, omega = args
-    return run_chunk(cfg, lo, hi, omega)
+    cfg, lo, hi, gains = args
+    return run_chunk(cfg, lo, hi, gains)
 
 
 def run_study(
@@ -150,7 +151,7 @@ def run_study(
     backend: str = "local",
     address: str | None = None,
 ) -> dict[str, Any]:
-    """Run (or resume) the study; returns ``{"omega", "fingerprint", "layers": {layer: [per-road dict]}}``.
+    """Run (or resume) the study; returns ``{"gains", "omega", "kappa_max", "fingerprint", "layers": {layer: [per-road dict]}}``.
 
     ``workers``: processes (default: all cores; 1 runs in this process). ``backend="ray"``
     runs the chunks as Ray tasks (``address``: an existing cluster, e.g. ``"auto"``); road
@@ -164,8 +165,8 @@ def run_study(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     workers = (os.cpu_count() or 1) if workers is None else V.positive_int("workers", workers)
-    omega = cfg.omega()
-    fp = cfg.fingerprint(omega)
+    gains = cfg.gains()
+    fp = cfg.fingerprint(gains)
     done: dict[tuple[int, int], dict[str, Any]] = {}
     todo = []
     for lo, hi in cfg.chunks():
@@ -189,7 +190,7 @@ def run_study(
         if on_chunk is not None:
             on_chunk(res)
 
-    jobs = [(cfg, lo, hi, omega) for lo, hi in todo]
+    jobs = [(cfg, lo, hi, gains) for lo, hi in todo]
     failed: list[str] = []
 
     def collect(o) -> None:
@@ -207,7 +208,7 @@ def run_study(
     if failed:  # the finished chunks are saved: a rerun computes only these
         raise RuntimeError(f"{len(failed)} chunk(s) of the road study failed: " + "; ".join(failed))
     layers = {layer: [r for lo, hi in cfg.chunks() for r in done[(lo, hi)]["results"][layer]] for layer in cfg.layers}
-    return {"omega": omega, "fingerprint": fp, "layers": layers}
+    return {"gains": gains, "omega": gains.omega, "kappa_max": gains.kappa_max, "fingerprint": fp, "layers": layers}
 
 
 __all__ = ["KEEP", "StudyConfig", "run_chunk", "run_study"]

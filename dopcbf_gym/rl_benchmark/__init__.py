@@ -198,14 +198,9 @@ def run_benchmark(cfg: BenchmarkConfig, log: Callable[[str], None] = print, prog
 
 def update_docs(path: Path, table_md: str) -> None:
     """Replace the text between the benchmark markers of a Markdown file with the generated table."""
-    from dopcbf_gym.experiments.io import atomic_write_text
+    from dopcbf_gym.experiments.io import replace_between_markers
 
-    text = path.read_text()
-    if DOCS_START not in text or DOCS_END not in text:
-        raise ValueError(f"{path} has no benchmark markers ({DOCS_START!r} ... {DOCS_END!r})")
-    head, rest = text.split(DOCS_START, 1)
-    _, tail = rest.split(DOCS_END, 1)
-    atomic_write_text(path, head + DOCS_START + "\n" + table_md.strip() + "\n" + DOCS_END + tail)
+    replace_between_markers(path, DOCS_START, DOCS_END, table_md)
 
 
 __all__ = ["ROWS", "TRAIN_SEEDS", "VARIANTS", "BenchmarkConfig", "Row", "Variant", "read_logs", "run_benchmark"]

@@ -16,12 +16,14 @@ observer, compute reward, cost and ``h_true``.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import NamedTuple
 
 import numpy as np
 
 from dopcbf_gym import _validate as V
 from dopcbf_gym.barriers import ACCBarrier, CBFGains, true_barrier
+from dopcbf_gym.envelope import FALLBACK_LAYERS, DesignEnvelope, EnvelopeMonitor, resolve_gains, warn_if_uncertified
 from dopcbf_gym.envs.graded_acc import GradedACCConfig, acc_observation
 from dopcbf_gym.envs.leaders import SWITCH_TOL_S, LeaderPlan, leader_speed_limit
 from dopcbf_gym.envs.rewards import reward_terms
@@ -56,6 +58,8 @@ class StepResult(NamedTuple):
     feasible: np.ndarray | None
     h: np.ndarray | None  # the layer's barrier at the decision [m]
     iota: np.ndarray | None
+    assumptions_hold: np.ndarray | None = None  # bool: the envelope's assumptions hold (after the step)
+    fallback_active: np.ndarray | None = None  # bool: the fallback layer made this step's decision
 
 
 class BatchedACC:
@@ -67,7 +71,10 @@ class BatchedACC:
     :class:`~dopcbf_gym.wrappers.SafetyFilter`); `gains` (:class:`CBFGains` or dict);
     `solver`: `"closed_form"` (vectorised) or `"osqp"` (a loop over per-row OSQP
     projectors: the reference); `model`: the :class:`ACCModel` the filter believes (default:
-    the plant's); `intervention_penalty`, `intervention_tol` [m/s^2] as in the wrapper.
+    the plant's); `intervention_penalty`, `intervention_tol` [m/s^2], `envelope` and
+    `fallback` as in the wrapper (the same defaults: gains certified for the envelope);
+    `declared_roads=False` hides the roads' bounds from the monitor (as an env that cannot
+    declare its road), so that only the online checks flag.
 
     ## State (arrays of shape `(N,)`, SI units)
     `D` [m], `v` [m/s], `s` [m], `v_lead` [m/s], `t` [s], `u_prev` [m/s^2]; with a filter also
@@ -81,12 +88,15 @@ class BatchedACC:
         n: int,
         config: GradedACCConfig | dict | None = None,
         layer: str | None = None,
-        gains: CBFGains | dict | None = None,
+        gains: CBFGains | dict | str | None = None,
         solver: str = "closed_form",
         model: ACCModel | None = None,
         intervention_penalty: float = 0.0,
         intervention_tol: float = 1e-6,
         observer_discretization: str = "exact",
+        envelope: DesignEnvelope | dict | None = None,
+        fallback: str | None = None,
+        declared_roads: bool = True,
     ) -> None:
         self.n = V.positive_int("n", n)
         self.config = V.from_mapping(GradedACCConfig, config, "GradedACCConfig")
@@ -96,10 +106,20 @@ class BatchedACC:
         self.reward_config = cfg.reward.resolve(self._u_min, self._u_max, cfg.dt)
         self.layer = None if layer is None else V.choice("filter", layer, FILTERS)
         self.solver = V.choice("solver", solver, SOLVERS)
-        self.gains = V.from_mapping(CBFGains, gains, "gains")
-        self.filter_model = self.plant if model is None else model
-        if not isinstance(self.filter_model, ACCModel):
-            raise TypeError(f"model must be an ACCModel, got {type(self.filter_model).__name__}")
+        fm = self.plant if model is None else model
+        if not isinstance(fm, ACCModel):
+            raise TypeError(f"model must be an ACCModel, got {type(fm).__name__}")
+        self.envelope = V.from_mapping(DesignEnvelope, DesignEnvelope.for_model(fm) if envelope is None else envelope)
+        self.envelope.check_grip(fm.params)
+        if self.envelope.theta_max != fm.params.theta_max:  # the envelope's grade is the one planned for
+            fm = ACCModel(replace(fm.params, theta_max=self.envelope.theta_max))
+        self.filter_model = fm
+        self.gains = resolve_gains(gains, self.envelope, fm.params.g)
+        self.certified = (
+            warn_if_uncertified(self.gains, self.envelope, fm.params.g, "BatchedACC") if layer is not None else True
+        )
+        self.fallback = None if fallback is None else V.choice("fallback", fallback, FALLBACK_LAYERS)
+        self.declared_roads = bool(declared_roads)
         self.intervention_penalty = V.nonnegative("intervention_penalty", intervention_penalty)
         self.intervention_tol = V.nonnegative("intervention_tol", intervention_tol)
         self._leader = cfg.leader
@@ -113,6 +133,13 @@ class BatchedACC:
         self._rows = np.arange(self.n)
         if self.layer is not None:
             self.barrier = ACCBarrier("dopcbf" if self.layer == "none" else self.layer, self.filter_model, self.gains)
+            self.fallback_barrier = (
+                None if self.fallback is None else ACCBarrier(self.fallback, self.filter_model, self.gains)
+            )
+            self.monitor = EnvelopeMonitor(self.envelope, self.filter_model, cfg.dt, self.gains.observer_gain)
+            self.mon = self.monitor.initial(self.n)
+            self.road_ok = np.ones(self.n, dtype=bool)
+            self.hold = np.ones(self.n, dtype=bool)
             # one validated source for the discrete gain and the initial error bound
             ref = RoadGradeObserver(
                 self.filter_model,
@@ -178,6 +205,16 @@ class BatchedACC:
             self.z[index] = 0.0 - self._gain_d * self.v[index]
             self.error_bound = self.error_bound.copy()
             self.error_bound[index] = self._e0
+            init = self.monitor.initial(len(index))
+            self.mon = type(self.mon)(*(np.array(a, copy=True) for a in self.mon))
+            for a, b in zip(self.mon, init, strict=True):
+                a[index] = b
+            self.road_ok = self.road_ok.copy()
+            if self.declared_roads:
+                self.road_ok[index] = [not self.envelope.road_violations(*r.bounds()) for r in roads]
+            self.hold = self.hold.copy()
+            v0 = self.v[index]
+            self.hold[index] = self.road_ok[index] & (v0 >= self.envelope.v_min) & (v0 <= self.envelope.v_max)
             if self._qps is not None:
                 for i in index:
                     self._qps[i].reset()
@@ -250,6 +287,12 @@ class BatchedACC:
         else:
             u_ref = piecewise_action_to_accel(action, u_min, u_max)
             terms = self.barrier.terms(self.D, self.v, self.v_lead, self.d_hat)
+            fb = None
+            if self.fallback_barrier is not None:
+                fb = ~self.hold
+                if fb.any():
+                    t_fb = self.fallback_barrier.terms(self.D, self.v, self.v_lead, self.d_hat)
+                    terms = type(terms)(*(np.where(fb, x, y) for x, y in zip(t_fb, terms, strict=True)))
             if self.layer == "none":
                 u_f, feasible = u_ref, terms.a * u_ref >= terms.b
             else:
@@ -260,6 +303,7 @@ class BatchedACC:
             applied = np.where(intervened, piecewise_accel_to_action(u_f, u_min, u_max), action)
             u = piecewise_action_to_accel(applied, u_min, u_max)  # what the env makes of the applied action
             f = (action, applied, u_ref, u_f, intervened, feasible, terms.h, terms.iota)
+            v_before = self.v
         a_lead = self._leader_accel()
         self.D, self.v, self.s, self.v_lead = self.plant.step(
             self.D, self.v, self.s, self.v_lead, u, cfg.dt, self.roads.grade, cfg.substeps, a_lead
@@ -282,14 +326,19 @@ class BatchedACC:
             )
             self.v_obs = self.v
             self.error_bound = error_bound_step(self.error_bound, self.gains.observer_gain, cfg.dt, omega, self.v)
+            self.mon, flags = self.monitor.step(self.mon, v_before, self.v, f[3])
+            self.hold = flags.hold & self.road_ok
             if self.intervention_penalty > 0.0:
                 reward = reward - self.intervention_penalty * np.where(
                     f[4], np.abs(f[1] - np.clip(action, -1.0, 1.0)), 0.0
                 )
         theta, h_true = self.measure()
         if f is None:
-            f = (None,) * 8
-        return StepResult(reward, collided, u, jerk, eff_t, jerk_t, coll_t, alive_t, theta, h_true, *f)
+            return StepResult(reward, collided, u, jerk, eff_t, jerk_t, coll_t, alive_t, theta, h_true, *(None,) * 8)
+        return StepResult(
+            reward, collided, u, jerk, eff_t, jerk_t, coll_t, alive_t, theta, h_true, *f, self.hold,
+            np.zeros(self.n, dtype=bool) if fb is None else fb,
+        )  # fmt: skip
 
     def measure(self) -> tuple[np.ndarray, np.ndarray]:
         """True grade [rad] at the current positions and the true barrier ``h_true`` [m]."""

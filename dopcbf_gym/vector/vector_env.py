@@ -294,6 +294,13 @@ class GradedACCVectorEnv(VectorEnv):
                 "theta_hat": eng.theta_hat,
                 "error_bound": eng.error_bound,
                 "solve_time": self._nan,  # not timed per env (see `dopcbf bench`)
+                "active_layer": self._layer_arr
+                if f is None or eng.fallback is None
+                else np.where(f.fallback_active, eng.fallback, self._layer_arr),
+                "assumptions_hold": eng.hold.copy(),
+                "certified": np.full(self.num_envs, eng.certified),
+                "road_in_envelope": eng.road_ok.copy(),
+                "disturbance_rate": np.array(eng.mon.rate, dtype=float),
             }
         return _with_mask(info, self._all if mask is None else mask)
 

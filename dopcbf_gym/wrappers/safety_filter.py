@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import warnings
+from dataclasses import replace
 from typing import Any
 
 import gymnasium as gym
@@ -10,7 +12,15 @@ import numpy as np
 
 from dopcbf_gym import _validate as V
 from dopcbf_gym.barriers import ACCBarrier, CBFGains
-from dopcbf_gym.interface import SafetyInterface
+from dopcbf_gym.envelope import (
+    FALLBACK_LAYERS,
+    DesignEnvelope,
+    EnvelopeMonitor,
+    EnvelopeWarning,
+    resolve_gains,
+    warn_if_uncertified,
+)
+from dopcbf_gym.interface import DeclaresRoad, SafetyInterface
 from dopcbf_gym.model import ACCModel
 from dopcbf_gym.observer import RoadGradeObserver
 from dopcbf_gym.qp import SOLVERS, ScalarFilterQP
@@ -35,8 +45,18 @@ class SafetyFilter(gym.Wrapper):
     `"none"`: the observer runs and everything is reported, but the action passes unchanged.
 
     ## Parameters
-    `gains` (:class:`CBFGains` or dict: `alpha` [1/s], `sigma`, `nu` [1/s], `omega` [m/s^3], `kappa_max` [rad/m],
-    `observer_gain` [1/s]); `model`: the :class:`ACCModel` the filter and observer believe
+    `envelope` (:class:`~dopcbf_gym.envelope.DesignEnvelope` or dict: `theta_max` [rad],
+    `kappa_max` [rad/m], `v_min`, `v_max` [m/s]): the roads and speeds the guarantee covers
+    (default: the filter model's `theta_max`, `kappa_max` = 0.0045 rad/m, which covers every
+    road generator the package ships, speeds 0-40 m/s; its `theta_max` is the grade the barriers
+    plan for). `gains`: a preset name (`"certified"`, the default: `omega(v) = g kappa_max v`;
+    `"certified_constant"`: `omega = g kappa_max v_max`; `"paper"`: the paper's `omega = 0`,
+    exact only on constant grades, warns), a :class:`CBFGains`, or a dict of its fields
+    (`alpha` [1/s], `sigma`, `nu` [1/s], `omega` [m/s^3], `kappa_max` [rad/m],
+    `observer_gain` [1/s]); gains that do not cover the envelope give an
+    :class:`~dopcbf_gym.envelope.EnvelopeWarning`. `fallback`: a layer (`"robust"`, ...) used
+    instead of `layer` while the assumptions do not hold (default `None`: keep the layer).
+    `model`: the :class:`ACCModel` the filter and observer believe
     (default: the env's own; pass a different one for robustness studies); `solver`:
     `"osqp"` (reference) or `"closed_form"` (fast path, same solution);
     `intervention_penalty`: optional reward penalty per unit of `|a_applied - a_agent|` in
@@ -44,25 +64,39 @@ class SafetyFilter(gym.Wrapper):
     this do not count as interventions; `timing`: report the solver's wall time in `info`
     (off by default, so that `info` is deterministic under a seed, as Gymnasium's checker wants).
 
+    ## Assumptions
+    `info["safety_filter"]["assumptions_hold"]` is False while the envelope is exceeded: the
+    road the env declares (:class:`~dopcbf_gym.interface.DeclaresRoad`) lies outside it (this
+    also warns at reset), the speed is outside its range, or the disturbance the measurements
+    imply changes faster than `g kappa_max v` or exceeds `g sin(theta_max)`
+    (:class:`~dopcbf_gym.envelope.EnvelopeMonitor`; an exceedance is seen one period after it
+    happens, so a grade *step* on a road the env cannot declare can cut `h_true` before it is
+    flagged).
+
     The agent's action space is kept; the caller's action array is never modified.
 
     ## Info
     `info["safety_filter"]`: `action_agent`, `action_applied`, `u_agent`, `u_applied` [m/s^2],
     `intervened`, `feasible`, `h` [m] (the layer's barrier at the decision), `d_hat` [m/s^2],
-    `theta_hat` [rad], `iota`, `error_bound` [m/s^2], `solve_time` [s] (None unless `timing=True`), `layer`.
+    `theta_hat` [rad], `iota`, `error_bound` [m/s^2], `solve_time` [s] (None unless `timing=True`), `layer`,
+    `active_layer` (the fallback's name while it acts), `assumptions_hold`, `road_in_envelope`,
+    `disturbance_rate` [m/s^3] (the last measured `abs(d_dot)`, None when unknown), `certified`
+    (the gains cover the envelope).
     """
 
     def __init__(
         self,
         env: gym.Env,
         layer: str = "dopcbf",
-        gains: CBFGains | dict[str, Any] | None = None,
+        gains: CBFGains | dict[str, Any] | str | None = None,
         model: ACCModel | None = None,
         solver: str = "osqp",
         intervention_penalty: float = 0.0,
         intervention_tol: float = 1e-6,
         observer_discretization: str = "exact",
         timing: bool = False,
+        envelope: DesignEnvelope | dict[str, Any] | None = None,
+        fallback: str | None = None,
     ) -> None:
         super().__init__(env)
         iface = env.unwrapped
@@ -73,15 +107,28 @@ class SafetyFilter(gym.Wrapper):
             )
         self.iface = iface
         self.layer = V.choice("layer", layer, LAYERS)
-        self.gains = V.from_mapping(CBFGains, gains, "gains")
-        self.filter_model = iface.acc_model if model is None else model
-        if not isinstance(self.filter_model, ACCModel):
-            raise TypeError(f"model must be an ACCModel, got {type(self.filter_model).__name__}")
+        self.fallback = None if fallback is None else V.choice("fallback", fallback, FALLBACK_LAYERS)
+        model = iface.acc_model if model is None else model
+        if not isinstance(model, ACCModel):
+            raise TypeError(f"model must be an ACCModel, got {type(model).__name__}")
+        if envelope is None:
+            envelope = DesignEnvelope.for_model(model)
+        self.envelope = V.from_mapping(DesignEnvelope, envelope, "envelope")
+        self.envelope.check_grip(model.params)
+        if self.envelope.theta_max != model.params.theta_max:  # the envelope's grade is the one planned for
+            model = ACCModel(replace(model.params, theta_max=self.envelope.theta_max))
+        self.filter_model = model
+        g = model.params.g
+        self.gains = resolve_gains(gains, self.envelope, g)
+        self.certified = warn_if_uncertified(self.gains, self.envelope, g, "SafetyFilter")
         self.solver = V.choice("solver", solver, SOLVERS)
         self.intervention_penalty = V.nonnegative("intervention_penalty", intervention_penalty)
         self.intervention_tol = V.nonnegative("intervention_tol", intervention_tol)
         self.timing = bool(timing)
         self.barrier = ACCBarrier("dopcbf" if self.layer == "none" else self.layer, self.filter_model, self.gains)
+        self.fallback_barrier = (
+            None if self.fallback is None else ACCBarrier(self.fallback, self.filter_model, self.gains)
+        )
         self.observer = RoadGradeObserver(
             self.filter_model,
             self.gains.observer_gain,
@@ -90,19 +137,44 @@ class SafetyFilter(gym.Wrapper):
             discretization=observer_discretization,
             kappa_max=self.gains.kappa_max,
         )
+        self.monitor = EnvelopeMonitor(self.envelope, self.filter_model, iface.control_period, self.gains.observer_gain)
         # the plant's true input bounds (the agent's action space maps onto them)
         pm = iface.acc_model.params
         self.qp = ScalarFilterQP(float(pm.u_min), float(pm.u_max), solver=self.solver)
         self._needs_reset = True
+        self._mon = self.monitor.initial()
+        self._road_ok = True
+        self._hold = True
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
-        _, v, _ = self.iface.safety_measurement()
+        D, v, _ = self.iface.safety_measurement()
         self.observer.reset(v)
         self.qp.reset()
         self._needs_reset = False
-        info["safety_filter"] = self._filter_info(None, None, 0.0, 0.0, False, True, None, 0.0)
+        self._mon = self.monitor.initial()
+        self._road_ok = self._check_road()
+        self._hold = self._road_ok and self.envelope.v_min <= v <= self.envelope.v_max
+        info["safety_filter"] = self._filter_info(None, None, 0.0, 0.0, False, True, None, 0.0, self.layer)
         return obs, info
+
+    def _check_road(self) -> bool:
+        """Is the road the env declares inside the envelope? Warns at reset when it is not."""
+        if not isinstance(self.iface, DeclaresRoad):
+            return True
+        bounds = self.iface.road_bounds()
+        if bounds is None:
+            return True
+        reasons = self.envelope.road_violations(*bounds)
+        if reasons:
+            warnings.warn(
+                "SafetyFilter: the road is outside the design envelope (" + "; ".join(reasons) + "); "
+                "the guarantee does not cover it"
+                + ("" if self.fallback is None else f", fallback {self.fallback!r} acts"),
+                EnvelopeWarning,
+                stacklevel=3,
+            )
+        return not reasons
 
     def step(self, action):
         if self._needs_reset:
@@ -111,8 +183,11 @@ class SafetyFilter(gym.Wrapper):
         action_agent = np.array(action, dtype=np.float64, copy=True)  # never touch the caller's array
         u_ref = float(iface.action_to_accel(action_agent))  # validates shape and finiteness
         D, v, v_lead = iface.safety_measurement()
-        terms = self.barrier.terms(D, v, v_lead, self.observer.d_hat)
-        if self.layer == "none":
+        barrier, active = self.barrier, self.layer
+        if self.fallback_barrier is not None and not self._hold:
+            barrier, active = self.fallback_barrier, self.fallback
+        terms = barrier.terms(D, v, v_lead, self.observer.d_hat)
+        if active == "none":
             u, feasible, solve_time = u_ref, bool(terms.a * u_ref >= terms.b), 0.0
         else:
             res = self.qp.solve(u_ref, terms.a, terms.b)
@@ -122,21 +197,28 @@ class SafetyFilter(gym.Wrapper):
         obs, reward, terminated, truncated, info = self.env.step(action_applied)
         _, v_new, _ = iface.safety_measurement()
         self.observer.update(u, v_new)
+        self._mon, flags = self.monitor.step(self._mon, v, v_new, u)
+        self._hold = bool(flags.hold) and self._road_ok
         if self.intervention_penalty > 0.0 and intervened:
             reward = float(reward) - self.intervention_penalty * float(
                 np.abs(np.asarray(action_applied) - np.clip(action_agent, -1.0, 1.0)).sum()
             )
         info["safety_filter"] = self._filter_info(
-            action_agent, action_applied, u_ref, u, intervened, feasible, terms, solve_time
+            action_agent, action_applied, u_ref, u, intervened, feasible, terms, solve_time, active
         )
         if terminated or truncated:
             self._needs_reset = True
         return obs, reward, terminated, truncated, info
 
-    def _filter_info(self, action_agent, action_applied, u_ref, u, intervened, feasible, terms, solve_time):
+    def _filter_info(self, action_agent, action_applied, u_ref, u, intervened, feasible, terms, solve_time, active):
         obs_ = self.observer
         return {
             "layer": self.layer,
+            "active_layer": active,
+            "assumptions_hold": self._hold,
+            "road_in_envelope": self._road_ok,
+            "disturbance_rate": None if math.isnan(self._mon.rate) else float(self._mon.rate),
+            "certified": self.certified,
             "action_agent": action_agent,
             "action_applied": action_applied,
             "u_agent": u_ref,
@@ -182,11 +264,13 @@ class ShieldedEnv(gym.Env):
 
 def make_shielded_env(
     layer: str = "dopcbf",
-    gains: CBFGains | dict[str, Any] | None = None,
+    gains: CBFGains | dict[str, Any] | str | None = None,
     solver: str = "osqp",
     intervention_penalty: float = 0.0,
     timing: bool = False,
     render_mode: str | None = None,
+    envelope: DesignEnvelope | dict[str, Any] | None = None,
+    fallback: str | None = None,
     **env_kwargs: Any,
 ) -> ShieldedEnv:
     """Entry point of ``dopcbf_gym/GradedACCShielded-v0``: the env behind a :class:`SafetyFilter`."""
@@ -195,6 +279,13 @@ def make_shielded_env(
     env = GradedACCEnv(render_mode=render_mode, **env_kwargs)
     return ShieldedEnv(
         SafetyFilter(
-            env, layer=layer, gains=gains, solver=solver, intervention_penalty=intervention_penalty, timing=timing
+            env,
+            layer=layer,
+            gains=gains,
+            solver=solver,
+            intervention_penalty=intervention_penalty,
+            timing=timing,
+            envelope=envelope,
+            fallback=fallback,
         )
     )
