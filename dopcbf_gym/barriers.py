@@ -152,6 +152,20 @@ class BarrierTerms(NamedTuple):
     b: ArrayLike  # [m/s]
 
 
+def more_restrictive(t1: BarrierTerms, t2: BarrierTerms) -> BarrierTerms:
+    """Of two ACC barriers' rows ``a u >= b``, the one whose half-line lies inside the other's.
+
+    Every ACC barrier has ``a = dh/dv = -T - v/(mu g - d_par) < 0``, so its row reads
+    ``u <= b / a``; the intersection of two such rows is the one with the smaller ``b / a``.
+    Floats or arrays (row by row). A fallback layer is applied this way, on top of the
+    layer, so that switching to it never allows what the layer forbids.
+    """
+    if isinstance(t1.a, np.ndarray) or isinstance(t2.a, np.ndarray):
+        first = t1.b / t1.a <= t2.b / t2.a
+        return BarrierTerms(*(np.where(first, x, y) for x, y in zip(t1, t2, strict=True)))
+    return t1 if t1.b / t1.a <= t2.b / t2.a else t2
+
+
 def _clip(x: ArrayLike, lo: float, hi: float) -> ArrayLike:
     if isinstance(x, np.ndarray):
         return np.clip(x, lo, hi)

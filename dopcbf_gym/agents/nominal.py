@@ -202,7 +202,9 @@ class NominalController:
         self.state_source = state_source
         p = self.model.params
         self.u_min, self.u_max = float(p.u_min), float(p.u_max)
-        self.observer = RoadGradeObserver(self.model, self.gains.observer_gain, self.dt, omega=self.gains.omega)
+        self.observer = RoadGradeObserver(
+            self.model, self.gains.observer_gain, self.dt, omega=self.gains.omega, kappa_max=self.gains.kappa_max
+        )
         self._qp = CLFCBFQP(self.clf, self.u_min, self.u_max) if self.solver == "osqp" else None
         self._fresh = True
         self._u_last = 0.0

@@ -22,7 +22,7 @@ from typing import NamedTuple
 import numpy as np
 
 from dopcbf_gym import _validate as V
-from dopcbf_gym.barriers import ACCBarrier, CBFGains, true_barrier
+from dopcbf_gym.barriers import ACCBarrier, CBFGains, more_restrictive, true_barrier
 from dopcbf_gym.envelope import FALLBACK_LAYERS, DesignEnvelope, EnvelopeMonitor, resolve_gains, warn_if_uncertified
 from dopcbf_gym.envs.graded_acc import GradedACCConfig, acc_observation
 from dopcbf_gym.envs.leaders import SWITCH_TOL_S, LeaderPlan, leader_speed_limit
@@ -290,9 +290,9 @@ class BatchedACC:
             fb = None
             if self.fallback_barrier is not None:
                 fb = ~self.hold
-                if fb.any():
-                    t_fb = self.fallback_barrier.terms(self.D, self.v, self.v_lead, self.d_hat)
-                    terms = type(terms)(*(np.where(fb, x, y) for x, y in zip(t_fb, terms, strict=True)))
+                if fb.any():  # the fallback's row on top of the layer's, where the assumptions fail
+                    both = more_restrictive(terms, self.fallback_barrier.terms(self.D, self.v, self.v_lead, self.d_hat))
+                    terms = type(terms)(*(np.where(fb, x, y) for x, y in zip(both, terms, strict=True)))
             if self.layer == "none":
                 u_f, feasible = u_ref, terms.a * u_ref >= terms.b
             else:

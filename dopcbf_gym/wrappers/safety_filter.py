@@ -11,7 +11,7 @@ import gymnasium as gym
 import numpy as np
 
 from dopcbf_gym import _validate as V
-from dopcbf_gym.barriers import ACCBarrier, CBFGains
+from dopcbf_gym.barriers import ACCBarrier, CBFGains, more_restrictive
 from dopcbf_gym.envelope import (
     FALLBACK_LAYERS,
     DesignEnvelope,
@@ -54,8 +54,8 @@ class SafetyFilter(gym.Wrapper):
     exact only on constant grades, warns), a :class:`CBFGains`, or a dict of its fields
     (`alpha` [1/s], `sigma`, `nu` [1/s], `omega` [m/s^3], `kappa_max` [rad/m],
     `observer_gain` [1/s]); gains that do not cover the envelope give an
-    :class:`~dopcbf_gym.envelope.EnvelopeWarning`. `fallback`: a layer (`"robust"`, ...) used
-    instead of `layer` while the assumptions do not hold (default `None`: keep the layer).
+    :class:`~dopcbf_gym.envelope.EnvelopeWarning`. `fallback`: a layer (`"robust"`, ...) whose constraint is
+    added to the layer's while the assumptions do not hold (default `None`: the layer alone).
     `model`: the :class:`ACCModel` the filter and observer believe
     (default: the env's own; pass a different one for robustness studies); `solver`:
     `"osqp"` (reference) or `"closed_form"` (fast path, same solution);
@@ -183,10 +183,11 @@ class SafetyFilter(gym.Wrapper):
         action_agent = np.array(action, dtype=np.float64, copy=True)  # never touch the caller's array
         u_ref = float(iface.action_to_accel(action_agent))  # validates shape and finiteness
         D, v, v_lead = iface.safety_measurement()
-        barrier, active = self.barrier, self.layer
-        if self.fallback_barrier is not None and not self._hold:
-            barrier, active = self.fallback_barrier, self.fallback
-        terms = barrier.terms(D, v, v_lead, self.observer.d_hat)
+        terms = self.barrier.terms(D, v, v_lead, self.observer.d_hat)
+        active = self.layer
+        if self.fallback_barrier is not None and not self._hold:  # the fallback's row on top of the layer's
+            terms = more_restrictive(terms, self.fallback_barrier.terms(D, v, v_lead, self.observer.d_hat))
+            active = self.fallback
         if active == "none":
             u, feasible, solve_time = u_ref, bool(terms.a * u_ref >= terms.b), 0.0
         else:

@@ -1,0 +1,92 @@
+"""Where is DOp-CBF smoother than DO-CBF? An ablation of the paper's comfort claim.
+
+The paper reports that DOp-CBF lowers the RMS of du/dt against DO-CBF by 11.96 % on the
+three-section road and 22.73 % over 1,000 random roads. The project measures the opposite
+sign on its consistent model. This ablation runs DO-CBF and DOp-CBF, with the paper's nominal
+CLF controller, over a grid of the settings that shape the comparison:
+
+| axis | values | why it matters |
+| --- | --- | --- |
+| `leader` | the paper's (`v_lead = 20 < v_ref = 25` m/s), `v_ref <= v_lead` (the car is not pushed against the barrier) | DOp-CBF's smaller gap only matters while the barrier is active |
+| `sigma` | 0.5, 5 (paper), 50 | weight of the observer-error term in `iota` |
+| `gains` | `paper` (omega = 0), `certified` (omega(v)) | the disturbance-rate bound in `iota` |
+| `clf_p` | 10, 1000 (paper) | the CLF slack weight: how hard the nominal controller pulls towards `v_ref` |
+
+and reports, per setting, the improvement ``100 (rms_DO - rms_DOp) / rms_DO`` [%] on the
+three-section road and its mean and share of roads > 0 over random roads (batched, as
+:func:`~dopcbf_gym.experiments.batch.simulate_batch`).
+"""
+
+from __future__ import annotations
+
+import itertools
+from typing import Any
+
+import numpy as np
+
+from dopcbf_gym.envelope import DesignEnvelope, preset_gains
+from dopcbf_gym.experiments.batch import simulate_batch
+from dopcbf_gym.experiments.runner import ExperimentConfig
+from dopcbf_gym.metrics import improvement_pct, summarize
+from dopcbf_gym.roads import RoadProfile
+
+#: leader scenario -> (leader speed, v_ref) [m/s]
+LEADERS = {"paper (v_lead 20 < v_ref 25)": (20.0, 25.0), "v_ref <= v_lead (20 = 20)": (20.0, 20.0)}
+SIGMAS = (0.5, 5.0, 50.0)
+GAINS = ("paper", "certified")
+CLF_P = (10.0, 1000.0)
+#: the paper's figures [%]
+PAPER_THREE_SECTION_PCT, PAPER_RANDOM_PCT = 11.96, 22.73
+
+
+def ablation(experiment: ExperimentConfig, three_section: RoadProfile, random_roads: list[RoadProfile]) -> list[dict[str, Any]]:
+    """One row per grid point (see the module docstring), JSON-ready."""
+    env = DesignEnvelope.for_model(experiment.params)
+    roads = [three_section, *random_roads]
+    rows = []
+    for (leader, (v_lead, v_ref)), sigma, gname, p in itertools.product(LEADERS.items(), SIGMAS, GAINS, CLF_P):
+        gains = preset_gains(gname, env, base=experiment.gains.replace(sigma=sigma), g=experiment.params.g)
+        clf = experiment.clf.__class__(v_ref=v_ref, gamma=experiment.clf.gamma, p=p)
+        rms = {}
+        for layer in ("docbf", "dopcbf"):
+            exp = experiment.replace(layer=layer, clf=clf, leader_speed=v_lead, initial_speed=v_lead)
+            trajs = simulate_batch(exp, roads, gains=gains)
+            rms[layer] = np.array([summarize(tr, exp.warmup_s, g=exp.params.g)["rms_jerk"] for tr in trajs])
+        imp = improvement_pct(rms["docbf"], rms["dopcbf"])
+        rows.append(
+            {
+                "leader": leader,
+                "sigma": sigma,
+                "gains": gname,
+                "clf_p": p,
+                "three_section_pct": float(imp[0]),
+                "random_mean_pct": float(np.nanmean(imp[1:])) if len(imp) > 1 else float("nan"),
+                "random_smoother_share": float(np.mean(imp[1:] > 0.0)) if len(imp) > 1 else float("nan"),
+                "random_roads": len(random_roads),
+            }
+        )
+    return rows
+
+
+def markdown(rows: list[dict[str, Any]]) -> str:
+    """The generated table, and a line on where the paper's sign (DOp-CBF smoother) appears."""
+    head = (
+        "| leader | sigma | gains | CLF weight p | three-section [%] | random roads: mean [%] | random roads smoother |\n"
+        "| --- | --- | --- | --- | --- | --- | --- |"
+    )
+    lines = [
+        f"| {r['leader']} | {r['sigma']:g} | {r['gains']} | {r['clf_p']:g} | {r['three_section_pct']:+.1f} | "
+        f"{r['random_mean_pct']:+.1f} | {100 * r['random_smoother_share']:.0f} % |"
+        for r in rows
+    ]
+    smoother = [r for r in rows if r["three_section_pct"] > 0.0]
+    both = [r for r in smoother if r["random_mean_pct"] > 0.0]
+    best = max(rows, key=lambda r: r["three_section_pct"])
+    verdict = (
+        f"DOp-CBF is smoother than DO-CBF on the three-section road in {len(smoother)} of {len(rows)} settings, "
+        f"and on average over the random roads as well in {len(both)}; the paper reports "
+        f"{PAPER_THREE_SECTION_PCT:+.2f} % and {PAPER_RANDOM_PCT:+.2f} %. The largest three-section gain here is "
+        f"{best['three_section_pct']:+.1f} % ({best['leader']}, sigma {best['sigma']:g}, gains {best['gains']}, "
+        f"p {best['clf_p']:g}). Positive: DOp-CBF's RMS of du/dt is lower."
+    )
+    return "\n".join([head, *lines, "", verdict])
