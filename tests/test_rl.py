@@ -318,3 +318,15 @@ def test_a_misspelt_hyperparameter_fails_before_anything_is_written(tmp_path):
     with pytest.raises(ValueError, match="n_steps"):  # a bad value: PPO refuses it before config.yaml is written
         rl.train(filter="none", run_dir=tmp_path / "r2", overrides={"n_steps": -3}, progress_bar=False)
     assert not (tmp_path / "r2").exists()
+
+
+def test_progress_bar_total_is_the_rounded_step_count_and_the_rounding_is_stated(tmp_path, capsys):
+    # 2 envs x 256 steps per rollout: 600 steps are learnt as 1024
+    assert rl.rounded_total(0, 600, 256, 2) == 1024 and rl.rounded_total(512, 512, 256, 2) == 1024
+    assert rl.rounded_total(0, 20_000, 128, 64) == 24_576
+    res = rl.train(filter="none", timesteps=600, n_envs=2, run_dir=tmp_path / "r", overrides={**TINY, "n_epochs": 1},
+                   tensorboard=False)  # fmt: skip
+    err = capsys.readouterr().err
+    assert res.model.num_timesteps == 1024
+    assert "training 1,024 steps: 600 rounded up to whole rollouts of 2x256" in err
+    assert "1024/1024" in err and "/600" not in err  # the bar ends at its total

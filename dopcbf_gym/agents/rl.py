@@ -37,6 +37,7 @@ import os
 import platform
 import re
 import shutil
+import sys
 import tempfile
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -678,8 +679,15 @@ def train(
         formats.append("stdout")
     model.set_logger(configure(str(run_dir / "tb"), formats))
     remaining = cfg.timesteps - int(model.num_timesteps)
+    total = rounded_total(int(model.num_timesteps), remaining, model.n_steps, model.n_envs)
+    if progress_bar and total != cfg.timesteps:
+        print(
+            f"training {total:,} steps: {cfg.timesteps:,} rounded up to whole rollouts of "
+            f"{model.n_envs}x{model.n_steps}",
+            file=sys.stderr,
+        )
     safety_cb = SafetyLogCallback(run_dir / "training_log.csv", resume_from=int(model.num_timesteps))
-    ck_cb = CheckpointAndProgressCallback(run_dir, cfg.checkpoint_freq, cfg.timesteps, progress_bar, vecnorm)
+    ck_cb = CheckpointAndProgressCallback(run_dir, cfg.checkpoint_freq, total, progress_bar, vecnorm)
     t0 = time.perf_counter()
     steps0 = int(model.num_timesteps)
     if remaining > 0:
@@ -706,6 +714,14 @@ def train(
     _atomic_write_text(run_dir / "train_info.json", json.dumps(info, indent=2) + "\n")
     venv.close()
     return TrainResult(run_dir, model, cfg, info["steps_per_s"], wall, resumed_from)
+
+
+def rounded_total(done: int, remaining: int, n_steps: int, n_envs: int) -> int:
+    """The env steps PPO ends at: it learns in whole rollouts of ``n_envs * n_steps`` transitions."""
+    if remaining <= 0:
+        return done
+    rollout = n_steps * n_envs
+    return done + -(-remaining // rollout) * rollout
 
 
 class TrainingInterrupted(KeyboardInterrupt):
