@@ -54,3 +54,54 @@ def test_eval_command_reports_a_run_with_the_benchmark_metrics(tmp_path, capsys)
     )
     assert res["leaders"]["braking"]["mean_return"] == direct["mean_return"]
     assert "| braking |" in capsys.readouterr().out
+
+
+def test_missing_policies_leave_no_out_directory(tmp_path):
+    out = tmp_path / "o"
+    assert main(["benchmark", "--rows", "ppo_none", "--policies", str(tmp_path / "nope"), "--out", str(out)]) == 2
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    "argv, work",
+    [
+        (["bench", "--quick", "--out", "{bad}/bench.json"], "dopcbf_gym.benchmarks.run_benchmarks"),
+        (
+            ["bench", "--quick", "--table", "{bad}/t.md", "--out", "{tmp}/b.json"],
+            "dopcbf_gym.benchmarks.run_benchmarks",
+        ),
+        (["reproduce", "--quick", "--out", "{bad}"], "dopcbf_gym.experiments.reproduce.reproduce"),
+        (["highway", "--episodes", "1", "--out", "{bad}"], "dopcbf_gym.commands.highway.run_episode"),
+        (["train", "--run-dir", "{bad}"], "dopcbf_gym.agents.rl.train"),
+        (
+            ["eval", "dopcbf_gym/data/policies/ppo_none_s0", "--json", "{bad}/e.json"],
+            "dopcbf_gym.evaluation.evaluate_batched",
+        ),
+        (["benchmark", "--rows", "idm", "--out", "{bad}"], "dopcbf_gym.rl_benchmark.run.evaluate_all"),
+    ],
+)
+def test_unwritable_outputs_fail_before_the_work(tmp_path, capsys, monkeypatch, argv, work):
+    import importlib
+
+    module, name = work.rsplit(".", 1)
+    monkeypatch.setattr(importlib.import_module(module), name, lambda *a, **k: pytest.fail("measured"))
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    bad = blocker / "sub"  # a directory under a regular file cannot be created (even by root)
+    argv = [a.format(bad=bad, tmp=tmp_path) for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert f"dopcbf {argv[0]}: error: cannot create output directory {bad}" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a-file"]  # nothing else was written
+
+
+def test_a_failed_command_removes_what_it_created_and_only_that(tmp_path):
+    argv = ["train", "--filter", "none", "--timesteps", "512", "--hp", "n_steps=-4", "--no-progress"]
+    new = tmp_path / "new" / "run"
+    assert main([*argv, "--run-dir", str(new)]) == 2
+    assert not (tmp_path / "new").exists()
+    given = tmp_path / "given"
+    given.mkdir()
+    (given / "notes.txt").write_text("mine")
+    assert main([*argv, "--run-dir", str(given)]) == 2
+    assert (given / "notes.txt").read_text() == "mine"

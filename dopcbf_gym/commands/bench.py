@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import os
 
+from dopcbf_gym.commands._args import positive_int, prepare_out_file, removed_on_error
+
 HELP = "speed benchmarks: env step, wrapper overhead, batched engine, PPO throughput, 1000-road study"
 
 
@@ -19,7 +21,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="which figures to measure (default: all but the PPO learning curves)",
     )
     parser.add_argument("--curves", action="store_true", help="also train PPO on both engines and save the curves")
-    parser.add_argument("--repeats", type=int, default=5, help="repeats per figure (median, min, max)")
+    parser.add_argument("--repeats", type=positive_int, default=5, help="repeats per figure (median, min, max)")
     parser.add_argument("--quick", action="store_true", help="tiny sizes: a smoke run, not the figures")
     parser.add_argument("--out", default="results/bench/bench.json", help="JSON output (written atomically)")
     parser.add_argument("--table", default=None, help="also write the Markdown table here")
@@ -33,6 +35,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    outputs = ([] if args.from_json else [args.out]) + ([args.table] if args.table else [])
+    with removed_on_error(*(os.path.dirname(os.path.abspath(p)) for p in outputs)):
+        for path in outputs:  # before measuring: an unwritable --out fails now, not after the work
+            prepare_out_file(path)
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
     from dopcbf_gym.benchmarks import format_table, run_benchmarks, write_json_atomic
 
     if args.from_json:
@@ -41,8 +51,6 @@ def run(args: argparse.Namespace) -> int:
         with open(args.from_json) as fh:
             res = json.load(fh)
     else:
-        if args.repeats < 1:
-            raise SystemExit(f"--repeats must be >= 1, got {args.repeats}")
         figures = list(dict.fromkeys(list(args.figures) + (["curves"] if args.curves else [])))
         import json
 

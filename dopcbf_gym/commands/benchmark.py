@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import os
 
-from dopcbf_gym.commands._args import positive_int
+from dopcbf_gym.commands._args import positive_int, removed_on_error
 from dopcbf_gym.rl_benchmark.spec import ROWS, TRAIN_SEEDS
 
 HELP = "learned and classical agents, shielded and unshielded, on held-out roads and leaders (the main job)"
@@ -66,7 +66,8 @@ def run(args: argparse.Namespace) -> int:
         retrain=args.retrain, runs_dir=args.runs_dir, timesteps=args.timesteps,
         rows=tuple(args.rows) if args.rows else None, plots=not args.no_plots, docs=args.docs,
     )  # fmt: skip
-    res = run_benchmark(cfg, progress=not args.no_progress)
+    with removed_on_error(args.out, args.runs_dir):  # run_benchmark checks them before the work
+        res = run_benchmark(cfg, progress=not args.no_progress)
     print(res["markdown"])
     print(f"wrote {', '.join(res['written'])} to {args.out}/ in {res['timing']['wall_s']:.0f} s")
     return 0

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from dopcbf_gym.commands._args import positive_int
+from dopcbf_gym.commands._args import positive_int, prepare_out_file, removed_on_error
 
 HELP = "evaluate one run directory (or its model.zip) on held-out roads with the benchmark's metrics"
 LEADERS = ("constant", "braking", "hwfet")
@@ -33,6 +33,15 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import os
+
+    with removed_on_error(os.path.dirname(os.path.abspath(args.json)) if args.json else None):
+        if args.json:
+            prepare_out_file(args.json)  # before the evaluation
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     import yaml

@@ -26,6 +26,8 @@ from typing import Any
 
 import numpy as np
 
+from dopcbf_gym.commands._args import prepare_out, removed_on_error
+
 HELP = "DOp-CBF filter on highway-env traffic with a graded road: violations, collisions, jerk per agent"
 
 SCENARIOS: dict[str, dict[str, Any]] = {
@@ -259,8 +261,6 @@ def render_markdown(rows: list[dict], timing: dict | None, meta: dict) -> str:
 
 
 def run(args) -> int:
-    from tqdm import tqdm
-
     scenarios = _split(args.scenarios, SCENARIOS, "scenarios")
     agents = _split(args.agents, AGENTS, "agents")
     layers = _split(args.layers, LAYERS, "layers")
@@ -272,7 +272,14 @@ def run(args) -> int:
         raise ValueError(f"--duration must be > 0, got {args.duration}")
     if not (math.isfinite(args.omega) and args.omega >= 0):
         raise ValueError(f"--omega must be >= 0, got {args.omega}")
-    os.makedirs(args.out, exist_ok=True)
+    with removed_on_error(args.out):
+        prepare_out(args.out)
+        return _run(args, scenarios, agents, layers)
+
+
+def _run(args, scenarios, agents, layers) -> int:
+    from tqdm import tqdm
+
     chash = _config_hash(args)
     cache = os.path.join(args.out, "episodes.jsonl")
     if args.fresh and os.path.exists(cache):

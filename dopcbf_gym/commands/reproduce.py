@@ -7,7 +7,7 @@ import json
 import sys
 import time
 
-from dopcbf_gym.commands._args import nonnegative_int, positive_int
+from dopcbf_gym.commands._args import nonnegative_int, positive_int, prepare_out, removed_on_error
 
 HELP = "reproduce the paper: three-section road, sigma study, 1,000 random roads -> results/reproduce/"
 
@@ -86,7 +86,9 @@ def run(args: argparse.Namespace) -> int:
 
     opts = options_from_args(args)
     t0 = time.perf_counter()
-    res = reproduce(opts)
+    with removed_on_error(opts.out):
+        prepare_out(opts.out)
+        res = reproduce(opts)
     wall = time.perf_counter() - t0
     with open(f"{opts.out}/paper_vs_measured.md") as fh:
         sys.stdout.write(fh.read())

@@ -5,6 +5,9 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
+
+from dopcbf_gym.commands._args import prepare_out, removed_on_error
 
 HELP = "train PPO with or without the safety filter (run directory with model, logs, checkpoints)"
 
@@ -92,10 +95,14 @@ def run(args: argparse.Namespace) -> int:
         from dopcbf_gym.barriers import CBFGains
 
         gains = dataclasses.asdict(CBFGains.certified())
-    if args.resume:
-        from pathlib import Path
+    run_dir = Path(args.run_dir) if args.run_dir else Path("runs") / f"ppo_{args.filter}_s{args.seed}"
+    with removed_on_error(run_dir):  # a run that fails leaves no half-written directory (Ctrl-C keeps it)
+        prepare_out(run_dir)
+        return _train(args, rl, run_dir, env_kwargs, gains)
 
-        run_dir = Path(args.run_dir) if args.run_dir else Path("runs") / f"ppo_{args.filter}_s{args.seed}"
+
+def _train(args, rl, run_dir, env_kwargs, gains) -> int:
+    if args.resume:
         ck = rl.latest_checkpoint(run_dir)
         if ck is None:
             print(f"dopcbf train: warning: {run_dir} has no checkpoint; training from 0 steps", file=sys.stderr)
@@ -106,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         timesteps=args.timesteps,
         n_envs=args.n_envs,
-        run_dir=args.run_dir,
+        run_dir=run_dir,
         engine=args.engine,
         intervention_penalty=args.intervention_penalty,
         hyperparams_file=args.hyperparams,

@@ -1,15 +1,17 @@
-"""Atomic result files (temp file + ``os.replace``) and JSON-safe conversion."""
+"""Atomic result files (temp file + ``os.replace``), JSON-safe conversion, output locations checked up front."""
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import io
 import json
 import math
 import os
+import shutil
 import tempfile
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -89,3 +91,62 @@ def atomic_write_timeseries_csv(path, runs, columns: Sequence[str]) -> Path:
         prefix = f"{name},"
         buf.write("".join(prefix + line + "\n" for line in body.getvalue().splitlines()))
     return atomic_write_text(path, buf.getvalue())
+
+
+def _first_missing(path: Path) -> Path | None:
+    """The top-most ancestor of ``path`` (or ``path`` itself) that does not exist yet."""
+    missing = None
+    for p in (path, *path.parents):
+        if p.exists():
+            break
+        missing = p
+    return missing
+
+
+def prepare_out(path: str | os.PathLike) -> Path:
+    """Create the output directory ``path`` if needed and check that a file can be written in it.
+
+    Raises an ``OSError`` naming the path (before any measurement, so nothing is lost at the write).
+    """
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise OSError(f"output directory {p} is not a directory")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OSError(f"cannot create output directory {p}: {exc.strerror or exc}") from None
+    try:
+        fd, probe = tempfile.mkstemp(dir=p, prefix=".dopcbf-write-test-")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise OSError(f"output directory {p} is not writable: {exc.strerror or exc}") from None
+    return p
+
+
+def prepare_out_file(path: str | os.PathLike) -> Path:
+    """:func:`prepare_out` for the directory of the output file ``path``; ``path`` must not be a directory."""
+    p = Path(path)
+    if p.is_dir():
+        raise OSError(f"output file {p} is a directory")
+    prepare_out(p.parent if str(p.parent) else Path("."))
+    return p
+
+
+@contextlib.contextmanager
+def removed_on_error(*paths: str | os.PathLike | None) -> Iterator[None]:
+    """Remove what a failing command created: those of ``paths`` (and their new parents) that did not exist.
+
+    Only on an error: an interrupted (Ctrl-C) command keeps its partial, resumable state, and a
+    directory that existed before the command is never removed.
+    """
+    created = [m for p in paths if p is not None and (m := _first_missing(Path(p).absolute())) is not None]
+    try:
+        yield
+    except Exception:
+        for p in created:
+            if p.is_dir():
+                shutil.rmtree(p, ignore_errors=True)
+            elif p.exists():
+                p.unlink()
+        raise

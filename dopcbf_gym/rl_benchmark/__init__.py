@@ -105,25 +105,33 @@ def read_logs(policies_dir: Path, seeds: Sequence[int], variants: Sequence[Varia
 def run_benchmark(cfg: BenchmarkConfig, log: Callable[[str], None] = print, progress: bool = True) -> dict[str, Any]:
     """Train (optionally), evaluate, aggregate and write every output; returns the JSON payload."""
     from dopcbf_gym.agents import rl
-    from dopcbf_gym.experiments.io import atomic_write_csv, atomic_write_json, atomic_write_text
+    from dopcbf_gym.experiments.io import atomic_write_csv, atomic_write_json, atomic_write_text, prepare_out
     from dopcbf_gym.rl_benchmark import plots, report
     from dopcbf_gym.rl_benchmark.run import evaluate_all, missing_runs, train_all
 
     t0 = time.perf_counter()
     rows = cfg.selected_rows
     out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
+
+    def check_policies(policies_dir: Path) -> None:
+        missing = missing_runs(policies_dir, rows, cfg.seeds)
+        if missing:
+            raise FileNotFoundError(f"policies missing in {policies_dir}: {missing} (train them with --retrain)")
+
+    # every check before the first file is written: a failing run leaves nothing behind
+    if not cfg.retrain:
+        policies_dir = Path(cfg.policies) if cfg.policies else rl.shipped_policies_dir()
+        check_policies(policies_dir)
+    if cfg.docs:
+        _split_docs(Path(cfg.docs))
+    prepare_out(out)
     if cfg.retrain:
-        policies_dir = Path(cfg.runs_dir) if cfg.runs_dir else out / "runs"
+        policies_dir = prepare_out(Path(cfg.runs_dir) if cfg.runs_dir else out / "runs")
         needed = tuple(VARIANT_BY_NAME[n] for n in dict.fromkeys(r.agent for r in rows if r.learned))
         log(f"training {len(needed) * len(cfg.seeds)} runs into {policies_dir} ({cfg.workers} processes)")
         for r in train_all(policies_dir, cfg.seeds, cfg.timesteps, cfg.workers, needed):
             log(f"  {r}")
-    else:
-        policies_dir = Path(cfg.policies) if cfg.policies else rl.shipped_policies_dir()
-    missing = missing_runs(policies_dir, rows, cfg.seeds)
-    if missing:
-        raise FileNotFoundError(f"policies missing in {policies_dir}: {missing} (train them with --retrain)")
+        check_policies(policies_dir)
 
     bar = None
     if progress:
@@ -196,15 +204,21 @@ def run_benchmark(cfg: BenchmarkConfig, log: Callable[[str], None] = print, prog
     return payload
 
 
-def update_docs(path: Path, table_md: str) -> None:
-    """Replace the text between the benchmark markers of a Markdown file with the generated table."""
-    from dopcbf_gym.experiments.io import atomic_write_text
-
+def _split_docs(path: Path) -> tuple[str, str]:
+    """The text of a Markdown file before and after its benchmark markers (an error if it has none)."""
     text = path.read_text()
     if DOCS_START not in text or DOCS_END not in text:
         raise ValueError(f"{path} has no benchmark markers ({DOCS_START!r} ... {DOCS_END!r})")
     head, rest = text.split(DOCS_START, 1)
     _, tail = rest.split(DOCS_END, 1)
+    return head, tail
+
+
+def update_docs(path: Path, table_md: str) -> None:
+    """Replace the text between the benchmark markers of a Markdown file with the generated table."""
+    from dopcbf_gym.experiments.io import atomic_write_text
+
+    head, tail = _split_docs(path)
     atomic_write_text(path, head + DOCS_START + "\n" + table_md.strip() + "\n" + DOCS_END + tail)
 
 
