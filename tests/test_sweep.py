@@ -145,3 +145,42 @@ def test_train_eval_job_trains_evaluates_and_resumes(tmp_path):
     mtime = (tmp_path / "run" / "model.zip").stat().st_mtime_ns
     again = train_eval_job(params, tmp_path)  # finished run: not retrained, same evaluation
     assert (tmp_path / "run" / "model.zip").stat().st_mtime_ns == mtime and again == m
+
+
+def test_every_job_is_validated_before_any_runs(tmp_path, monkeypatch):
+    import dopcbf_gym.sweep.core as core
+
+    ran = []
+    monkeypatch.setattr(core, "map_jobs", lambda *a, **k: ran.append(1))
+    typo_value = SweepConfig(name="t", kind="rollout", params={"roads": 1}, grid={"layer": ["none", "dopcfb"]})
+    with pytest.raises(
+        ValueError, match=r"job 1 \(layer=dopcfb,roads=1\): layer .* 'dopcfb' \(did you mean 'dopcbf'\?\)"
+    ):
+        run_sweep(typo_value, tmp_path / "a", progress=False)
+    typo_key = SweepConfig(name="t", kind="rollout", params={"layr": "none"}, grid={"seed": [0, 1]})
+    with pytest.raises(ValueError, match=r"job 0 .*'layr' \(did you mean 'layer'\?\).*and 1 more bad job"):
+        typo_key.validate()
+    for kind, params, match in [
+        ("study", {"layers": ["docbf", "dopcbff"]}, "dopcbff"),
+        ("study", {"roads": 0}, "roads"),
+        ("train_eval", {"overrides": {"n_stepz": 64}}, r"n_stepz.*did you mean 'n_steps'"),
+        ("train_eval", {"engine": "gpu"}, "engine"),
+        ("rollout", {"env": {"leadr": "braking"}}, "leadr"),
+    ]:
+        with pytest.raises((ValueError, TypeError), match=match):
+            SweepConfig(name="t", kind=kind, params=params).validate()
+    assert not ran and not (tmp_path / "a").exists()
+    ok = SweepConfig(name="t", kind="train_eval", params={"timesteps": 512, "overrides": {"n_steps": 64}})
+    assert len(ok.validate()) == 1
+
+
+def test_sweep_command_fails_before_creating_out(tmp_path, capsys):
+    from dopcbf_gym.cli import main
+
+    cfg = tmp_path / "s.yaml"
+    cfg.write_text("name: t\nkind: rollout\ngrid:\n  layr: [none, dopcbf]\n")
+    out = tmp_path / "out"
+    assert main(["sweep", str(cfg), "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "did you mean 'layer'" in err and "Traceback" not in err
+    assert not out.exists()

@@ -36,11 +36,12 @@ from dopcbf_gym.metrics import mean_ci95
 from dopcbf_gym.sweep.executor import JobOutcome, map_jobs
 
 # kind -> "module:function"; each function takes (params: dict, job_dir: Path) -> dict of metrics
-JOB_KINDS: dict[str, str] = {
+_BUILTIN: dict[str, str] = {
     "rollout": "dopcbf_gym.sweep.jobs:rollout_job",
     "study": "dopcbf_gym.sweep.jobs:study_job",
     "train_eval": "dopcbf_gym.sweep.jobs:train_eval_job",
 }
+JOB_KINDS: dict[str, str] = dict(_BUILTIN)
 
 
 def write_json_atomic(path: Path, data: Any) -> None:
@@ -128,6 +129,30 @@ class SweepConfig:
                     out.append(job)
         return out
 
+    def validate(self) -> list[Job]:
+        """Check every job's parameters before any job runs; returns the jobs.
+
+        A ``ValueError`` names the first bad job (index and label), its bad key or value and a
+        close valid spelling, and how many jobs are bad in all. Kinds without a check
+        (:data:`dopcbf_gym.sweep.jobs.CHECKS`) are checked only when they run.
+        """
+        from dopcbf_gym.sweep.jobs import CHECKS
+
+        jobs = self.expand()
+        check = CHECKS.get(self.kind) if JOB_KINDS.get(self.kind) == _BUILTIN.get(self.kind) else None
+        if check is None:
+            return jobs
+        bad = []
+        for i, job in enumerate(jobs):
+            try:
+                check(job.params)
+            except (ValueError, TypeError) as exc:
+                bad.append(f"sweep {self.name!r}: job {i} ({job.label or job.id}): {str(exc).splitlines()[0]}")
+        if bad:
+            more = f" (and {len(bad) - 1} more bad job(s); nothing was run)" if len(bad) > 1 else " (nothing was run)"
+            raise ValueError(bad[0] + more)
+        return jobs
+
     def groups(self) -> list[str]:
         if self.group_by is not None:
             return list(self.group_by)
@@ -173,7 +198,7 @@ def run_sweep(
 ) -> dict[str, Any]:
     """Run the sweep's unfinished jobs, then rebuild the aggregate. Returns a status summary."""
     out = Path(out)
-    jobs = config.expand()
+    jobs = config.validate()  # a typo in any job fails here, before the first job runs
     todo = []
     for job in jobs:
         d = out / "jobs" / job.id

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import difflib
 from pathlib import Path
 from typing import Any
 
@@ -13,10 +14,95 @@ _ROLLOUT_KEYS = {"layer", "policy", "roads", "road_seed", "seed", "env", "gains"
 POLICIES = ("random", "full_throttle", "zero")
 
 
+def _hint(value: Any, options) -> str:
+    close = difflib.get_close_matches(str(value), [str(o) for o in options], n=1)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
 def _check_keys(kind: str, params: dict[str, Any], allowed: set[str]) -> None:
     unknown = sorted(set(params) - allowed)
     if unknown:
-        raise ValueError(f"unknown {kind} job parameter(s) {unknown}; valid: {sorted(allowed)}")
+        hints = ", ".join(f"{k!r}{_hint(k, sorted(allowed))}" for k in unknown)
+        raise ValueError(f"unknown {kind} job parameter(s) {hints}; valid: {sorted(allowed)}")
+
+
+def _check_choice(name: str, value: Any, options) -> None:
+    if value not in options:
+        raise ValueError(f"{name} must be one of {tuple(options)}, got {value!r}{_hint(value, options)}")
+
+
+def _check_common(params: dict[str, Any]) -> None:
+    """The parameters several kinds share: seeds, gains, env keywords."""
+    from dopcbf_gym.barriers import CBFGains
+    from dopcbf_gym.envs.graded_acc import GradedACCConfig
+
+    for key in ("seed", "road_seed"):
+        if key in params and (isinstance(params[key], bool) or not isinstance(params[key], int)):
+            raise TypeError(f"{key} must be an int, got {params[key]!r}")
+    if params.get("gains") is not None:
+        V.from_mapping(CBFGains, params["gains"], "gains")
+    if "env" in params:
+        if not isinstance(params["env"], dict):
+            raise TypeError(f"env must be a mapping of env keyword arguments, got {params['env']!r}")
+        GradedACCConfig.build(**params["env"])
+
+
+def check_rollout(params: dict[str, Any]) -> None:
+    """Raise a ``ValueError``/``TypeError`` naming the first bad parameter of a ``rollout`` job."""
+    from dopcbf_gym.qp import SOLVERS
+    from dopcbf_gym.wrappers.safety_filter import LAYERS
+
+    _check_keys("rollout", params, _ROLLOUT_KEYS)
+    _check_choice("layer", params.get("layer", "dopcbf"), LAYERS)
+    _check_choice("policy", params.get("policy", "random"), POLICIES)
+    _check_choice("solver", params.get("solver", "closed_form"), SOLVERS)
+    V.positive_int("roads", params.get("roads", 10))
+    V.nonnegative("warmup_s", params.get("warmup_s", 5.0))
+    _check_common(params)
+
+
+def check_study(params: dict[str, Any]) -> None:
+    """Raise naming the first bad parameter of a ``study`` job."""
+    from dopcbf_gym.experiments.runner import PRESETS
+    from dopcbf_gym.wrappers.safety_filter import LAYERS
+
+    _check_keys("study", params, _STUDY_KEYS)
+    layers = params.get("layers", ("docbf", "dopcbf"))
+    if not isinstance(layers, (list, tuple)) or not layers:
+        raise TypeError(f"layers must be a non-empty list of layers, got {layers!r}")
+    for layer in layers:
+        _check_choice("layers entry", layer, LAYERS)
+    _check_choice("preset", params.get("preset", "paper"), PRESETS)
+    for key in ("roads", "chunk_size"):
+        V.positive_int(key, params.get(key, 100))
+    for key, default in (("horizon_s", 100.0), ("dt", 0.01), ("max_grade_rate", 0.004)):
+        V.positive(key, params.get(key, default))
+    _check_common(params)
+
+
+def check_train_eval(params: dict[str, Any]) -> None:
+    """Raise naming the first bad parameter of a ``train_eval`` job (hyperparameter keys included)."""
+    from dopcbf_gym.agents import rl
+    from dopcbf_gym.wrappers.safety_filter import LAYERS
+
+    _check_keys("train_eval", params, _TRAIN_EVAL_KEYS)
+    _check_choice("filter", params.get("filter", "dopcbf"), LAYERS)
+    _check_choice("deploy_filter", params.get("deploy_filter", params.get("filter", "dopcbf")), LAYERS)
+    _check_choice("engine", params.get("engine", "scalar"), rl.ENGINES)
+    for key in ("timesteps", "n_envs"):
+        if params.get(key) is not None:
+            V.positive_int(key, params[key])
+    V.positive_int("eval_roads", params.get("eval_roads", 50))
+    V.nonnegative("intervention_penalty", params.get("intervention_penalty", 0.0))
+    overrides = params.get("overrides") or {}
+    if not isinstance(overrides, dict):
+        raise TypeError(f"overrides must be a mapping of hyperparameters, got {overrides!r}")
+    rl.check_hyperparam_keys(overrides, "ppo", " in overrides")
+    _check_common(params)
+
+
+#: kind -> the up-front check of a job's parameters (a kind without one is checked when it runs)
+CHECKS = {"rollout": check_rollout, "study": check_study, "train_eval": check_train_eval}
 
 
 class _SeededPolicy:
