@@ -1,11 +1,13 @@
 """The ``dopcbf`` command line: one subcommand per module in :mod:`dopcbf_gym.commands`.
 
-Each command module defines ``HELP`` (one line), ``configure(parser)`` and ``run(args) -> int``.
+Each command module defines ``HELP`` (one line), ``DOCS`` (its page in ``docs/``), ``configure(parser)``
+and ``run(args) -> int``.
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import importlib
 import sys
 
@@ -31,15 +33,50 @@ def _available() -> dict[str, object]:
     return mods
 
 
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Descriptions as written; every option's default appended as ``(default: ...)``.
+
+    An option whose help already says what its default is (``default`` in the text) is left as
+    written; so are flags (``store_true``) and options without a default. Lists print as
+    ``a b c``, the way they are typed.
+    """
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        default = action.default
+        if (
+            action.nargs == 0  # flags, --help, --version
+            or default is None
+            or default is argparse.SUPPRESS
+            or (isinstance(default, (list, tuple)) and not default)
+            or "default" in text.lower()
+        ):
+            return text
+        return f"{text} (default: %(default)s)"
+
+    def _expand_help(self, action: argparse.Action) -> str:
+        if isinstance(action.default, (list, tuple)):
+            action = copy.copy(action)
+            action.default = " ".join(map(str, action.default))
+        return super()._expand_help(action)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from dopcbf_gym import __version__
 
-    parser = argparse.ArgumentParser(prog="dopcbf", description="dopcbf-gym: DOp-CBF safety filter for Gymnasium")
+    parser = argparse.ArgumentParser(
+        prog="dopcbf",
+        description="dopcbf-gym: DOp-CBF safety filter for Gymnasium",
+        epilog="docs: README.md; each command's --help names its page in docs/",
+        formatter_class=HelpFormatter,
+    )
     parser.add_argument("--version", action="version", version=f"dopcbf-gym {__version__}")
     parser.add_argument("--debug", action="store_true", help="show the full traceback of an error")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, mod in _available().items():
-        p = sub.add_parser(name, help=mod.HELP, description=mod.HELP)
+        p = sub.add_parser(
+            name, help=mod.HELP, description=mod.HELP, epilog=f"docs: {mod.DOCS}", formatter_class=HelpFormatter
+        )
         mod.configure(p)
         p.set_defaults(_run=mod.run)
     return parser

@@ -105,3 +105,48 @@ def test_a_failed_command_removes_what_it_created_and_only_that(tmp_path):
     (given / "notes.txt").write_text("mine")
     assert main([*argv, "--run-dir", str(given)]) == 2
     assert (given / "notes.txt").read_text() == "mine"
+
+
+def _subparsers():
+    import argparse
+
+    from dopcbf_gym.cli import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return sub.choices
+
+
+def test_every_command_help_shows_defaults_choices_and_its_docs_page():
+    import argparse
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    commands = _subparsers()
+    assert set(commands) == {"benchmark", "train", "eval", "reproduce", "bench", "highway", "sweep"}
+    for name, p in commands.items():
+        text = p.format_help()
+        page = re.search(r"docs: (\S+)\s*$", text)
+        assert page and (root / page.group(1)).is_file(), (name, text[-200:])
+        assert not re.search(r"[(\[]'", text), f"{name}: a Python tuple or list in the help"
+        options = " ".join(text.split("options:", 1)[1].split())
+        formatter = p._get_formatter()
+        for action in p._actions:
+            if isinstance(action, (argparse._HelpAction, argparse._VersionAction)):
+                continue
+            what = f"{name} {action.option_strings or action.dest}"
+            assert action.help, f"{what}: no help text"
+            if not action.option_strings:
+                continue
+            if action.choices is not None:  # as {a,b,c}, or listed in the help text
+                assert "{" + ",".join(action.choices) + "}" in text or ", ".join(action.choices) in options, what
+            d = action.default
+            if action.nargs == 0 or d is None or d == []:
+                continue
+            block = " ".join(formatter._format_action(action).split())  # this option's lines of the help
+            assert block in options, what
+            shown = " ".join(map(str, d)) if isinstance(d, list) else str(d)
+            if isinstance(d, tuple):  # a parsed string default (e.g. --sigmas): shown as typed
+                shown = ""
+            assert f"default: {shown}" in block, f"{what}: default {d!r} not shown in {block!r}"

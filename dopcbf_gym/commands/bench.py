@@ -8,6 +8,7 @@ import os
 from dopcbf_gym.commands._args import positive_int, prepare_out_file, removed_on_error
 
 HELP = "speed benchmarks: env step, wrapper overhead, batched engine, PPO throughput, 1000-road study"
+DOCS = "docs/vector-bench.md"
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -18,20 +19,28 @@ def configure(parser: argparse.ArgumentParser) -> None:
         nargs="+",
         default=["scalar", "batched", "ppo", "study"],
         choices=FIGURES,
-        help="which figures to measure (default: all but the PPO learning curves)",
+        help="which figures to measure (curves: the PPO learning curves, also --curves)",
     )
     parser.add_argument("--curves", action="store_true", help="also train PPO on both engines and save the curves")
     parser.add_argument("--repeats", type=positive_int, default=5, help="repeats per figure (median, min, max)")
     parser.add_argument("--quick", action="store_true", help="tiny sizes: a smoke run, not the figures")
-    parser.add_argument("--out", default="results/bench/bench.json", help="JSON output (written atomically)")
-    parser.add_argument("--table", default=None, help="also write the Markdown table here")
+    parser.add_argument(
+        "--out",
+        default="results/bench/bench.json",
+        help="JSON output (written atomically); its directory gets the figures' files",
+    )
+    parser.add_argument("--table", default=None, help="also write the Markdown table here (default: not written)")
     parser.add_argument(
         "--study-fn",
         default=None,
-        help="time this study function ('module:function') for figure (e) instead of the built-in one",
+        help="time this study function, module:function, for figure (e) (default: the built-in one)",
     )
     parser.add_argument("--study-kwargs", default="{}", help="JSON keyword arguments for --study-fn")
-    parser.add_argument("--from-json", default=None, help="measure nothing: print (and --table) the table of this JSON")
+    parser.add_argument(
+        "--from-json",
+        default=None,
+        help="measure nothing: print (and --table) the table of this JSON (default: measure)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:

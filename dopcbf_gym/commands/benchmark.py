@@ -12,10 +12,11 @@ from __future__ import annotations
 import argparse
 import os
 
-from dopcbf_gym.commands._args import positive_int, removed_on_error
+from dopcbf_gym.commands._args import nonnegative_int, positive_int, removed_on_error
 from dopcbf_gym.rl_benchmark.spec import ROWS, TRAIN_SEEDS
 
 HELP = "learned and classical agents, shielded and unshielded, on held-out roads and leaders (the main job)"
+DOCS = "docs/rl.md"
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -23,19 +24,17 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--roads",
         type=positive_int,
         default=100,
-        help="held-out roads per leader kind and training seed (default: %(default)s)",
+        help="held-out roads per leader kind and training seed",
     )
     parser.add_argument(
         "--seeds",
-        type=int,
+        type=nonnegative_int,
         nargs="+",
         default=list(TRAIN_SEEDS),
-        help=f"training seeds of the learned rows (default: {' '.join(map(str, TRAIN_SEEDS))})",
+        help="training seeds of the learned rows",
     )
-    parser.add_argument(
-        "--workers", type=positive_int, default=min(2, os.cpu_count() or 1), help="processes (default: %(default)s)"
-    )
-    parser.add_argument("--out", default="results/benchmark", help="output directory (default: %(default)s)")
+    parser.add_argument("--workers", type=positive_int, default=min(2, os.cpu_count() or 1), help="processes")
+    parser.add_argument("--out", default="results/benchmark", help="output directory")
     parser.add_argument("--policies", default=None, help="directory of run directories (default: the shipped policies)")
     parser.add_argument("--retrain", action="store_true", help="train every learned variant first (resumable)")
     parser.add_argument("--runs-dir", default=None, help="where --retrain trains (default: <out>/runs)")
@@ -55,7 +54,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--no-plots", action="store_true", help="do not write the figures")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    parser.add_argument("--docs", default=None, help="also write the tables into this Markdown file between its markers")  # fmt: skip
+    parser.add_argument("--docs", default=None, help="also write the tables into this Markdown file between its markers (default: no file)")  # fmt: skip
 
 
 def run(args: argparse.Namespace) -> int:

@@ -7,6 +7,7 @@ import argparse
 from dopcbf_gym.commands._args import positive_int, prepare_out_file, removed_on_error
 
 HELP = "evaluate one run directory (or its model.zip) on held-out roads with the benchmark's metrics"
+DOCS = "docs/rl.md"
 LEADERS = ("constant", "braking", "hwfet")
 SHOWN = ("episodes", "collision_episodes_pct", "violation_episodes_pct", "violation_time_share", "intervention_rate",
          "mean_return", "speed_ratio_to_leader", "headway_median_s", "rms_jerk")  # fmt: skip
@@ -22,14 +23,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
         default="trained",
         help="safety layer at deployment (default: %(default)s, the one it was trained with)",
     )
-    parser.add_argument(
-        "--roads", type=positive_int, default=100, help="held-out roads per leader (default: %(default)s)"
-    )
-    parser.add_argument(
-        "--leader", nargs="+", choices=LEADERS, default=list(LEADERS), help="leader kinds (default: all)"
-    )
+    parser.add_argument("--roads", type=positive_int, default=100, help="held-out roads per leader")
+    parser.add_argument("--leader", nargs="+", choices=LEADERS, default=list(LEADERS), help="leader kinds")
     parser.add_argument("--json", default=None, help="also write the aggregates to this JSON file")  # fmt: skip
-    parser.epilog = "See docs/rl.md."
 
 
 def run(args: argparse.Namespace) -> int:

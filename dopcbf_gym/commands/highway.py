@@ -26,9 +26,17 @@ from typing import Any
 
 import numpy as np
 
-from dopcbf_gym.commands._args import prepare_out, removed_on_error
+from dopcbf_gym.commands._args import (
+    nonnegative_float,
+    nonnegative_int,
+    positive_float,
+    positive_int,
+    prepare_out,
+    removed_on_error,
+)
 
 HELP = "DOp-CBF filter on highway-env traffic with a graded road: violations, collisions, jerk per agent"
+DOCS = "docs/highway.md"
 
 SCENARIOS: dict[str, dict[str, Any]] = {
     "single": {"lanes_count": 1, "vehicles_count": 8},
@@ -59,23 +67,26 @@ COLUMNS = (
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--episodes", type=int, default=100, help="seeded episodes per row (default 100)")
-    parser.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
-    parser.add_argument("--seed", type=int, default=0, help="first seed (seeds seed .. seed+episodes-1)")
-    parser.add_argument("--duration", type=float, default=20.0, help="episode length [s] (default 20)")
-    parser.add_argument("--scenarios", default="single,multi", help=f"comma list of {tuple(SCENARIOS)}")
-    parser.add_argument("--agents", default=",".join(AGENTS), help=f"comma list of {AGENTS}")
-    parser.add_argument("--layers", default="none,dopcbf", help=f"comma list of {LAYERS}")
+    parser.add_argument("--episodes", type=positive_int, default=100, help="seeded episodes per row")
+    parser.add_argument("--workers", type=positive_int, default=1, help="worker processes")
+    parser.add_argument("--seed", type=nonnegative_int, default=0, help="first seed (seeds seed .. seed+episodes-1)")
+    parser.add_argument("--duration", type=positive_float, default=20.0, help="episode length [s]")
+    parser.add_argument("--scenarios", default="single,multi", help=f"comma list of {{{','.join(SCENARIOS)}}}")
+    parser.add_argument("--agents", default=",".join(AGENTS), help=f"comma list of {{{','.join(AGENTS)}}}")
+    parser.add_argument("--layers", default="none,dopcbf", help=f"comma list of {{{','.join(LAYERS)}}}")
     parser.add_argument("--solver", default="osqp", choices=("osqp", "closed_form"), help="filter QP solver")
     parser.add_argument(
         "--omega",
-        type=float,
+        type=nonnegative_float,
         default=0.0,
-        help="bound on |d_dot| [m/s^3] in the filter's iota (default 0, the paper's design assumption)",
+        help="bound on |d_dot| [m/s^3] in the filter's iota (default: %(default)s, the paper's design assumption)",
     )
-    parser.add_argument("--timing-steps", type=int, default=2000, help="steps timed per variant (0: skip timing)")
-    parser.add_argument("--out", default="results/highway", help="output directory (default results/highway)")
+    parser.add_argument(
+        "--timing-steps", type=nonnegative_int, default=2000, help="steps timed per variant (0: skip timing)"
+    )
+    parser.add_argument("--out", default="results/highway", help="output directory")
     parser.add_argument("--fresh", action="store_true", help="ignore finished episodes of an earlier run")
+    parser.add_argument("--no-plots", action="store_true", help="do not write the summary figure highway.png")
 
 
 def _split(text: str, valid, what: str) -> list[str]:
@@ -264,14 +275,6 @@ def run(args) -> int:
     scenarios = _split(args.scenarios, SCENARIOS, "scenarios")
     agents = _split(args.agents, AGENTS, "agents")
     layers = _split(args.layers, LAYERS, "layers")
-    if args.episodes < 1:
-        raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
-    if args.workers < 1:
-        raise ValueError(f"--workers must be >= 1, got {args.workers}")
-    if not args.duration > 0:
-        raise ValueError(f"--duration must be > 0, got {args.duration}")
-    if not (math.isfinite(args.omega) and args.omega >= 0):
-        raise ValueError(f"--omega must be >= 0, got {args.omega}")
     with removed_on_error(args.out):
         prepare_out(args.out)
         return _run(args, scenarios, agents, layers)

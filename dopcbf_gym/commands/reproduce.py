@@ -10,6 +10,7 @@ import time
 from dopcbf_gym.commands._args import nonnegative_int, positive_int, prepare_out, removed_on_error
 
 HELP = "reproduce the paper: three-section road, sigma study, 1,000 random roads -> results/reproduce/"
+DOCS = "docs/reproduction.md"
 
 
 def _sigmas(text: str) -> tuple[float, ...]:
@@ -28,33 +29,37 @@ def configure(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="smoke run: 20 roads, closed-form QP, no OSQP cross-check or dt check (< 1 min)",
     )
-    parser.add_argument("--roads", type=positive_int, default=None, help="number of random roads (default 1000)")
+    parser.add_argument(
+        "--roads", type=positive_int, default=None, help="number of random roads (default: 1000; --quick: 20)"
+    )
     parser.add_argument(
         "--workers", type=positive_int, default=None, help="processes for the road study (default: all cores)"
     )
     parser.add_argument("--ray", action="store_true", help="run the road study's chunks as Ray tasks (dopcbf-gym[ray])")
     parser.add_argument("--address", default=None, help="Ray cluster address, e.g. 'auto' (default: a local Ray)")
-    parser.add_argument("--seed", type=nonnegative_int, default=0, help="seed of the random roads (default 0)")
-    parser.add_argument("--out", default="results/reproduce", help="output directory (default results/reproduce)")
+    parser.add_argument("--seed", type=nonnegative_int, default=0, help="seed of the random roads")
+    parser.add_argument("--out", default="results/reproduce", help="output directory")
     parser.add_argument(
         "--preset",
         choices=("paper", "certified"),
         default="paper",
         help="paper: omega = 0 as in the paper; certified: omega = the roads' bound on |d_dot|",
     )
-    parser.add_argument("--sigmas", type=_sigmas, default=(0.5, 5.0, 50.0), help="sigma values of the sigma study")
+    parser.add_argument(
+        "--sigmas", type=_sigmas, default="0.5,5,50", help="comma-separated sigma values of the sigma study"
+    )
     parser.add_argument("--chunk-size", type=positive_int, default=200, help="roads per batch and checkpoint file")
     parser.add_argument(
         "--check-roads",
         type=nonnegative_int,
         default=None,
-        help="roads re-run on the scalar OSQP path (default 2, quick 0)",
+        help="roads re-run on the scalar OSQP path (default: 2; --quick: 0)",
     )
     parser.add_argument(
         "--solver",
         choices=("osqp", "closed_form"),
         default=None,
-        help="QP solver of the three-section runs (default osqp; quick: closed_form)",
+        help="QP solver of the three-section runs (default: osqp; --quick: closed_form)",
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 

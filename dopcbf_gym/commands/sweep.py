@@ -9,15 +9,17 @@ from pathlib import Path
 from dopcbf_gym.commands._args import positive_int, prepare_out, removed_on_error
 
 HELP = "run a sweep of jobs (grid over seeds, filters, ...) locally or on Ray; reruns skip finished jobs"
+DOCS = "docs/sweep.md"
 
 
 def configure(p: argparse.ArgumentParser) -> None:
-    p.add_argument("config", type=Path, help="sweep YAML file (see dopcbf_gym.sweep.core)")
-    p.add_argument("--out", type=Path, default=None, help="output directory (default results/sweeps/<name>)")
+    p.add_argument("config", type=Path, help="sweep YAML file (format: docs/sweep.md)")
+    p.add_argument("--out", type=Path, default=None, help="output directory (default: results/sweeps/<name>)")
     p.add_argument("--workers", type=positive_int, default=None, help="local processes (default: all cores)")
     p.add_argument("--ray", action="store_true", help="run the jobs as Ray tasks (needs dopcbf-gym[ray])")
     p.add_argument("--address", default=None, help="Ray cluster address, e.g. 'auto' (default: start a local Ray)")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-plots", action="store_true", help="do not write the summary figure aggregate.png")
 
 
 def run(args: argparse.Namespace) -> int:

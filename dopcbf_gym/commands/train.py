@@ -7,9 +7,10 @@ import json
 import sys
 from pathlib import Path
 
-from dopcbf_gym.commands._args import prepare_out, removed_on_error
+from dopcbf_gym.commands._args import nonnegative_float, nonnegative_int, positive_int, prepare_out, removed_on_error
 
 HELP = "train PPO with or without the safety filter (run directory with model, logs, checkpoints)"
+DOCS = "docs/rl.md"
 
 
 def _kv(text: str):
@@ -29,9 +30,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
     FILTERS = tuple(sorted(LAYERS, key=("none", "cbf", "docbf", "dopcbf", "robust").index))
     ENGINES = ("scalar", "batched")
     parser.add_argument("--filter", choices=FILTERS, default="dopcbf", help="safety filter during training")
-    parser.add_argument("--seed", type=int, default=0, help="training seed (0..999)")
-    parser.add_argument("--timesteps", type=int, default=None, help="env steps (default: the hyperparameter file)")
-    parser.add_argument("--n-envs", type=int, default=None, help="parallel envs (default: the hyperparameter file)")
+    parser.add_argument("--seed", type=nonnegative_int, default=0, help="training seed (0..999)")
+    parser.add_argument(
+        "--timesteps", type=positive_int, default=None, help="env steps (default: the hyperparameter file's)"
+    )
+    parser.add_argument(
+        "--n-envs", type=positive_int, default=None, help="parallel envs (default: the hyperparameter file's)"
+    )
     parser.add_argument(
         "--engine",
         choices=ENGINES,
@@ -43,13 +48,18 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--env-id", default="dopcbf_gym/GradedACC-v0", help="key in the hyperparameter file")
     parser.add_argument(
-        "--hp", type=_kv, action="append", default=[], metavar="KEY=VALUE", help="override a hyperparameter"
+        "--hp",
+        type=_kv,
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a hyperparameter, e.g. n_steps=256 (repeatable; default: none)",
     )
     parser.add_argument(
         "--intervention-penalty",
-        type=float,
+        type=nonnegative_float,
         default=0.0,
-        help="reward penalty per unit of the filter's action change (normalised units; default 0 = off)",
+        help="reward penalty per unit of the filter's action change (normalised units; default: %(default)s = off)",
     )
     parser.add_argument(
         "--leader",
@@ -64,15 +74,20 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--algo", choices=("ppo", "ppo_lag"), default="ppo", help="PPO, or PPO-Lagrangian (needs --cost-limit)"
     )
     parser.add_argument(
-        "--cost-limit", type=float, default=None, help="ppo_lag: limit on the expected episode cost (>= 0)"
+        "--cost-limit", type=nonnegative_float, default=None, help="ppo_lag: limit on the expected episode cost (>= 0)"
     )
     parser.add_argument(
         "--certified",
         action="store_true",
         help="filter gains certified for the shipped roads (CBFGains.certified(); the benchmark's)",
     )
-    parser.add_argument("--checkpoint-freq", type=int, default=None, help="env steps between checkpoints")
-    parser.add_argument("--run-dir", default=None, help="output directory (default runs/ppo_<filter>_s<seed>)")
+    parser.add_argument(
+        "--checkpoint-freq",
+        type=positive_int,
+        default=None,
+        help="env steps between checkpoints (default: the hyperparameter file's, else 20000)",
+    )
+    parser.add_argument("--run-dir", default=None, help="output directory (default: runs/ppo_<filter>_s<seed>)")
     parser.add_argument(
         "--resume", action="store_true", help="continue the run in --run-dir from its newest checkpoint"
     )
