@@ -266,7 +266,9 @@ def reproduce(opts: ReproduceOptions) -> dict[str, Any]:
     t0 = time.perf_counter()
     plots.three_section_figure(series, out / "three_section.png")
     plots.sigma_figure(sigma_series, out / "sigma.png")
-    plots.random_roads_figure(imp, {"docbf": rms_do, "dopcbf": rms_dop}, out / "random_roads.png")
+    safe = {k: (v["safe"], v["runs"]) for k, v in ((k, safety_counts(study["layers"][k])) for k in scfg.layers)}
+    plots.random_roads_figure(imp, {"docbf": rms_do, "dopcbf": rms_dop}, out / "random_roads.png", safe=safe,
+                              paper=PAPER)  # fmt: skip
     atomic_write_csv(out / "runs.csv", rows)
     atomic_write_timeseries_csv(out / "timeseries.csv", ts_runs, (*TIMESERIES_COLUMNS, "u_upper"))
     atomic_write_csv(out / "random_roads.csv", road_rows)
