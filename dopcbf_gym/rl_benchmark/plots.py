@@ -74,6 +74,15 @@ BAR_PANELS = (
 )
 
 
+def _value(x: float) -> str:
+    """A bar's value as a reader writes it: 1176, 0.42, 0.0085, 0."""
+    if not np.isfinite(x):
+        return "n/a"
+    if x == 0:
+        return "0"
+    return f"{x:.0f}" if abs(x) >= 100 else f"{x:.3g}"
+
+
 def bars(path: Path, st: Mapping[str, Any], rows: Sequence[Row]) -> None:
     """IQM and 95 % interval of the main columns, one panel each, one bar per row (zero bars marked)."""
     import matplotlib
@@ -92,9 +101,12 @@ def bars(path: Path, st: Mapping[str, Any], rows: Sequence[Row]) -> None:
         m, lo, hi = iv[:, 0], iv[:, 1], iv[:, 2]
         colors = ["C0" if r.learned else "C7" for r in present]
         ax.barh(y, m, xerr=np.vstack([m - lo, hi - m]), color=colors, capsize=3)
-        ax.plot(np.where(m == 0, 0.0, np.nan), y, "k|", ms=10)  # a zero is a result: show it
+        zero = m == 0
+        # a zero is a result: an outlined marker in the row's colour where its bar would be, and "0"
+        ax.scatter(np.zeros(int(zero.sum())), y[zero], s=40, marker="D", facecolors="white",
+                   edgecolors=np.array(colors, dtype=object)[zero].tolist(), linewidths=1.5, zorder=3)  # fmt: skip
         for yi, mi in zip(y, m, strict=True):
-            ax.annotate(f"{mi:.3g}", (mi, yi), xytext=(3, 0), textcoords="offset points", va="center", fontsize=7)
+            ax.annotate(_value(mi), (mi, yi), xytext=(6, 0), textcoords="offset points", va="center", fontsize=7)
         ax.set_title(title, fontsize=10)
         ax.grid(alpha=0.3, axis="x")
     axes[0].set_yticks(y)
