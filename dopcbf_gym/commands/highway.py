@@ -271,6 +271,74 @@ def render_markdown(rows: list[dict], timing: dict | None, meta: dict) -> str:
     return out.getvalue()
 
 
+AGENT_LABELS = {"random": "random actions", "idm": "IDM driver", "linear": "linear driver",
+                "full_throttle": "full throttle"}  # fmt: skip
+LAYER_COLORS = {"none": "0.55", "dopcbf": "tab:blue", "docbf": "tab:red", "cbf": "tab:orange", "robust": "tab:purple"}
+LAYER_LABELS = {"none": "no filter", "dopcbf": "DOp-CBF", "docbf": "DO-CBF", "cbf": "regular CBF", "robust": "robust"}
+FIGURE_PANELS = (
+    ("own_violation_episodes_pct", "episodes with an own violation [%]\n(h_true < 0 not caused by a cut-in)"),
+    ("collisions", "collisions (own + cut-in)"),
+    ("min_h_true", "worst safety margin min h_true [m]\n(< 0: unsafe)"),
+)
+
+
+def summary_figure(rows: list[dict], path: str) -> str:
+    """``highway.png``: per scenario and agent, one bar per filter layer for violations, collisions, min h_true."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
+
+    groups = list(dict.fromkeys((r["scenario"], r["agent"]) for r in rows))
+    layers = list(dict.fromkeys(r["layer"] for r in rows))
+    by = {(r["scenario"], r["agent"], r["layer"]): r for r in rows}
+    width = 0.8 / len(layers)
+    fig, axes = plt.subplots(1, len(FIGURE_PANELS), figsize=(5.2 * len(FIGURE_PANELS), max(3.2, 1.2 + 0.5 * len(groups) * len(layers))),
+                             sharey=True)  # fmt: skip
+    for ax, (key, title) in zip(axes, FIGURE_PANELS, strict=True):
+        top = 0.0
+        for j, layer in enumerate(layers):
+            ys, vals = [], []
+            for i, g in enumerate(groups):
+                r = by.get((*g, layer))
+                if r is None:
+                    continue
+                v = r.get(key)
+                if v is None or (isinstance(v, float) and not math.isfinite(v)):
+                    continue
+                ys.append(i + (j - (len(layers) - 1) / 2) * width)
+                vals.append(float(v))
+            color = LAYER_COLORS.get(layer, f"C{j}")
+            top = max([top, *vals])
+            ax.barh(ys, vals, height=width * 0.9, color=color, label=LAYER_LABELS.get(layer, layer))
+            for y, v in zip(ys, vals, strict=True):
+                if v == 0:  # a zero is a result: mark it
+                    ax.plot(0, y, marker="D", mfc="white", mec=color, mew=1.5, ms=6, zorder=3, clip_on=False)
+                ax.annotate(f"{v:.3g}", (v, y), xytext=(6, 0), textcoords="offset points", va="center", fontsize=7)
+        ax.axvline(0.0, color="k", lw=0.8)
+        ax.set_title(title, fontsize=9)
+        ax.grid(alpha=0.3, axis="x")
+        if key != "min_h_true":  # counts and shares start at 0 (and stay readable when all are 0)
+            ax.set_xlim(0, 1.15 * max(top, 1.0))
+        if key == "collisions":
+            ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    axes[0].set_yticks(range(len(groups)))
+    axes[0].set_yticklabels([f"{sc} lane{'s' if sc == 'multi' else ''}\n{AGENT_LABELS.get(ag, ag)}" for sc, ag in groups],
+                            fontsize=8)  # fmt: skip
+    axes[0].invert_yaxis()
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=9, frameon=False)
+    n = sorted({int(r["episodes"]) for r in rows})
+    fig.suptitle(f"highway-env traffic on graded roads: {'/'.join(map(str, n))} seeded episodes per bar", fontsize=10)
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
+    tmp = f"{path}.tmp{os.getpid()}.png"
+    fig.savefig(tmp, dpi=100)
+    os.replace(tmp, path)
+    plt.close(fig)
+    return path
+
+
 def run(args) -> int:
     scenarios = _split(args.scenarios, SCENARIOS, "scenarios")
     agents = _split(args.agents, AGENTS, "agents")
@@ -346,5 +414,7 @@ def _run(args, scenarios, agents, layers) -> int:
             {"meta": meta, "timing": timing, "rows": [{k: _json_safe(v) for k, v in r.items()} for r in rows]}, indent=2
         ),
     )
+    if not args.no_plots and rows:
+        summary_figure(rows, os.path.join(args.out, "highway.png"))
     print(render_markdown(rows, timing, meta))
     return 0

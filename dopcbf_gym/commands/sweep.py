@@ -37,7 +37,10 @@ def run(args: argparse.Namespace) -> int:
             workers=args.workers,
             address=args.address,
             progress=not args.no_progress,
+            plots=not args.no_plots,
         )
     print(json.dumps(status, indent=2))
     print(f"aggregate table: {out / 'aggregate.md'}")
+    if (out / "aggregate.png").exists() and not args.no_plots:
+        print(f"summary figure: {out / 'aggregate.png'}")
     return 1 if status["failed"] else 0

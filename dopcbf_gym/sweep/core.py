@@ -195,8 +195,10 @@ def run_sweep(
     workers: int | None = None,
     address: str | None = None,
     progress: bool = True,
+    plots: bool = True,
 ) -> dict[str, Any]:
-    """Run the sweep's unfinished jobs, then rebuild the aggregate. Returns a status summary."""
+    """Run the sweep's unfinished jobs, then rebuild the aggregate (and, with ``plots``, its figure
+    ``aggregate.png``). Returns a status summary."""
     out = Path(out)
     jobs = config.validate()  # a typo in any job fails here, before the first job runs
     todo = []
@@ -231,6 +233,10 @@ def run_sweep(
     if bar is not None:
         bar.close()
     table = aggregate_sweep(config, out)
+    if plots and table:
+        from dopcbf_gym.sweep.plots import sweep_figure
+
+        sweep_figure(table, config.groups(), out / "aggregate.png", title=f"sweep {config.name}")
     status = {
         "jobs": len(jobs),
         "skipped_finished": skipped,
