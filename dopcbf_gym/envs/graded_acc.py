@@ -198,7 +198,8 @@ class GradedACCEnv(gym.Env):
     Random roads are drawn from `self.np_random`, so `reset(seed=...)` fixes them.
 
     ## Rendering
-    `render_mode="rgb_array"`: the two cars on the elevation profile (needs matplotlib).
+    `render_mode="rgb_array"`: the two cars (labelled ego and leader) on the elevation profile, the
+    true barrier `h_true` and, behind a `SafetyFilter`, the filter's last intervention (needs matplotlib).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
@@ -235,6 +236,8 @@ class GradedACCEnv(gym.Env):
             self.model.check_grade_range(*self._fixed_road.theta_range)
         self._started = False
         self._renderer = None
+        #: the safety filter's last decision (set by a :class:`SafetyFilter` around this env); shown by render()
+        self.render_filter_state: dict[str, Any] | None = None
         self.D = self.v = self.s = self.v_lead = self.t = self.u_prev = 0.0
 
     # --- SafetyInterface -----------------------------------------------------------------

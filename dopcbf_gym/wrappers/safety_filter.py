@@ -102,6 +102,7 @@ class SafetyFilter(gym.Wrapper):
         self.qp.reset()
         self._needs_reset = False
         info["safety_filter"] = self._filter_info(None, None, 0.0, 0.0, False, True, None, 0.0)
+        self.env.unwrapped.render_filter_state = info["safety_filter"]  # what the env's frame shows
         return obs, info
 
     def step(self, action):
@@ -129,6 +130,7 @@ class SafetyFilter(gym.Wrapper):
         info["safety_filter"] = self._filter_info(
             action_agent, action_applied, u_ref, u, intervened, feasible, terms, solve_time
         )
+        self.env.unwrapped.render_filter_state = info["safety_filter"]
         if terminated or truncated:
             self._needs_reset = True
         return obs, reward, terminated, truncated, info
