@@ -191,9 +191,23 @@ def test_intervention_penalty_lowers_reward():
     assert r[1] < r[0]
 
 
-def test_render_rgb_array():
+def test_render_rgb_array(tmp_path):
     env = gym.make("dopcbf_gym/GradedACCShielded-v0", render_mode="rgb_array", road="three_section")
     env.reset(seed=0)
     frame = env.render()
     assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
     assert frame.std() > 0  # something is drawn
+    # the frame shows the filter's decision: the same state drawn without it differs
+    base = env.unwrapped.filter.env.unwrapped  # the GradedACCEnv inside the shielded env
+    env.step(np.ones(1, dtype=np.float32))
+    state = base.render_filter_state
+    assert state["layer"] == "dopcbf" and isinstance(state["intervened"], bool)
+    with_filter = env.render()
+    base.render_filter_state = None
+    assert not np.array_equal(with_filter, env.render())
+    import matplotlib.image as mpimg
+
+    from tests.figures import assert_figure
+
+    mpimg.imsave(tmp_path / "frame.png", with_filter)
+    assert_figure(tmp_path / "frame.png", (600, 300))

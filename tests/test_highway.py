@@ -281,6 +281,9 @@ def test_highway_command_writes_tables_and_resumes(tmp_path):
     lines = (tmp_path / "episodes.jsonl").read_text().splitlines()
     assert len(lines) == 4
     assert main([*argv[:-2], "--timing-steps", "0", "--out", str(tmp_path)]) == 0  # resumes: nothing to rerun
+    from tests.figures import assert_figure
+
+    assert_figure(tmp_path / "highway.png", (1000, 300))
     assert (tmp_path / "episodes.jsonl").read_text().splitlines() == lines
     assert json.loads((tmp_path / "highway.json").read_text())["rows"] == data["rows"]
 

@@ -159,6 +159,11 @@ def test_quick_reproduce_writes_every_output(tmp_path):
     assert f"{res['three_section']['cbf']['first_violation_s']:.2f} s" in md
     assert md.count("\n| ") >= 15
     assert len(res["sigma_study"]) >= 3
+    from tests.figures import assert_figure
+
+    assert_figure(out / "three_section.png", (900, 1200))
+    assert_figure(out / "sigma.png", (800, 600))
+    assert_figure(out / "random_roads.png", (1400, 400))  # three panels: safety, improvement, RMS
 
 
 def test_applied_input_lies_in_the_recomputed_search_space(three_section):

@@ -166,11 +166,9 @@ def test_benchmark_small_run_on_the_shipped_policies(tmp_path):
 
 
 def _assert_png(path, min_px=(400, 300)):
-    import matplotlib.image as mpimg
+    from tests.figures import assert_figure
 
-    img = mpimg.imread(path)
-    assert img.shape[1] >= min_px[0] and img.shape[0] >= min_px[1], img.shape
-    assert float(np.std(img[..., :3])) > 0.02  # not blank
+    assert_figure(path, min_px)
 
 
 def test_benchmark_rejects_bad_config_and_missing_policies(tmp_path):

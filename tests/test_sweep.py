@@ -67,6 +67,11 @@ def test_failed_jobs_are_retried_finished_ones_skipped(tmp_path, flaky_kind):
     lo, hi = rows[(2, None)]["value_ci95"]
     assert lo < 4.5 < hi
     assert "| x |" in (tmp_path / "aggregate.md").read_text().replace("| flaky | x |", "| x |")
+    from tests.figures import assert_figure
+
+    assert_figure(tmp_path / "aggregate.png", (400, 200))
+    run_sweep(cfg, tmp_path / "np", workers=1, progress=False, plots=False)
+    assert not (tmp_path / "np" / "aggregate.png").exists()
 
 
 def test_a_dying_worker_fails_only_its_job(tmp_path, flaky_kind):
