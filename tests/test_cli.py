@@ -54,3 +54,99 @@ def test_eval_command_reports_a_run_with_the_benchmark_metrics(tmp_path, capsys)
     )
     assert res["leaders"]["braking"]["mean_return"] == direct["mean_return"]
     assert "| braking |" in capsys.readouterr().out
+
+
+def test_missing_policies_leave_no_out_directory(tmp_path):
+    out = tmp_path / "o"
+    assert main(["benchmark", "--rows", "ppo_none", "--policies", str(tmp_path / "nope"), "--out", str(out)]) == 2
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    "argv, work",
+    [
+        (["bench", "--quick", "--out", "{bad}/bench.json"], "dopcbf_gym.benchmarks.run_benchmarks"),
+        (
+            ["bench", "--quick", "--table", "{bad}/t.md", "--out", "{tmp}/b.json"],
+            "dopcbf_gym.benchmarks.run_benchmarks",
+        ),
+        (["reproduce", "--quick", "--out", "{bad}"], "dopcbf_gym.experiments.reproduce.reproduce"),
+        (["highway", "--episodes", "1", "--out", "{bad}"], "dopcbf_gym.commands.highway.run_episode"),
+        (["train", "--run-dir", "{bad}"], "dopcbf_gym.agents.rl.train"),
+        (
+            ["eval", "dopcbf_gym/data/policies/ppo_none_s0", "--json", "{bad}/e.json"],
+            "dopcbf_gym.evaluation.evaluate_batched",
+        ),
+        (["benchmark", "--rows", "idm", "--out", "{bad}"], "dopcbf_gym.rl_benchmark.run.evaluate_all"),
+    ],
+)
+def test_unwritable_outputs_fail_before_the_work(tmp_path, capsys, monkeypatch, argv, work):
+    import importlib
+
+    module, name = work.rsplit(".", 1)
+    monkeypatch.setattr(importlib.import_module(module), name, lambda *a, **k: pytest.fail("measured"))
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    bad = blocker / "sub"  # a directory under a regular file cannot be created (even by root)
+    argv = [a.format(bad=bad, tmp=tmp_path) for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert f"dopcbf {argv[0]}: error: cannot create output directory {bad}" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a-file"]  # nothing else was written
+
+
+def test_a_failed_command_removes_what_it_created_and_only_that(tmp_path):
+    argv = ["train", "--filter", "none", "--timesteps", "512", "--hp", "n_steps=-4", "--no-progress"]
+    new = tmp_path / "new" / "run"
+    assert main([*argv, "--run-dir", str(new)]) == 2
+    assert not (tmp_path / "new").exists()
+    given = tmp_path / "given"
+    given.mkdir()
+    (given / "notes.txt").write_text("mine")
+    assert main([*argv, "--run-dir", str(given)]) == 2
+    assert (given / "notes.txt").read_text() == "mine"
+
+
+def _subparsers():
+    import argparse
+
+    from dopcbf_gym.cli import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return sub.choices
+
+
+def test_every_command_help_shows_defaults_choices_and_its_docs_page():
+    import argparse
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    commands = _subparsers()
+    assert set(commands) == {"benchmark", "train", "eval", "reproduce", "bench", "highway", "sweep"}
+    for name, p in commands.items():
+        text = p.format_help()
+        page = re.search(r"docs: (\S+)\s*$", text)
+        assert page and (root / page.group(1)).is_file(), (name, text[-200:])
+        assert not re.search(r"[(\[]'", text), f"{name}: a Python tuple or list in the help"
+        options = " ".join(text.split("options:", 1)[1].split())
+        formatter = p._get_formatter()
+        for action in p._actions:
+            if isinstance(action, (argparse._HelpAction, argparse._VersionAction)):
+                continue
+            what = f"{name} {action.option_strings or action.dest}"
+            assert action.help, f"{what}: no help text"
+            if not action.option_strings:
+                continue
+            if action.choices is not None:  # as {a,b,c}, or listed in the help text
+                assert "{" + ",".join(action.choices) + "}" in text or ", ".join(action.choices) in options, what
+            d = action.default
+            if action.nargs == 0 or d is None or d == []:
+                continue
+            block = " ".join(formatter._format_action(action).split())  # this option's lines of the help
+            assert block in options, what
+            shown = " ".join(map(str, d)) if isinstance(d, list) else str(d)
+            if isinstance(d, tuple):  # a parsed string default (e.g. --sigmas): shown as typed
+                shown = ""
+            assert f"default: {shown}" in block, f"{what}: default {d!r} not shown in {block!r}"

@@ -26,7 +26,17 @@ from typing import Any
 
 import numpy as np
 
+from dopcbf_gym.commands._args import (
+    nonnegative_float,
+    nonnegative_int,
+    positive_float,
+    positive_int,
+    prepare_out,
+    removed_on_error,
+)
+
 HELP = "DOp-CBF filter on highway-env traffic with a graded road: violations, collisions, jerk per agent"
+DOCS = "docs/highway.md"
 
 SCENARIOS: dict[str, dict[str, Any]] = {
     "single": {"lanes_count": 1, "vehicles_count": 8},
@@ -57,23 +67,26 @@ COLUMNS = (
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--episodes", type=int, default=100, help="seeded episodes per row (default 100)")
-    parser.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
-    parser.add_argument("--seed", type=int, default=0, help="first seed (seeds seed .. seed+episodes-1)")
-    parser.add_argument("--duration", type=float, default=20.0, help="episode length [s] (default 20)")
-    parser.add_argument("--scenarios", default="single,multi", help=f"comma list of {tuple(SCENARIOS)}")
-    parser.add_argument("--agents", default=",".join(AGENTS), help=f"comma list of {AGENTS}")
-    parser.add_argument("--layers", default="none,dopcbf", help=f"comma list of {LAYERS}")
+    parser.add_argument("--episodes", type=positive_int, default=100, help="seeded episodes per row")
+    parser.add_argument("--workers", type=positive_int, default=1, help="worker processes")
+    parser.add_argument("--seed", type=nonnegative_int, default=0, help="first seed (seeds seed .. seed+episodes-1)")
+    parser.add_argument("--duration", type=positive_float, default=20.0, help="episode length [s]")
+    parser.add_argument("--scenarios", default="single,multi", help=f"comma list of {{{','.join(SCENARIOS)}}}")
+    parser.add_argument("--agents", default=",".join(AGENTS), help=f"comma list of {{{','.join(AGENTS)}}}")
+    parser.add_argument("--layers", default="none,dopcbf", help=f"comma list of {{{','.join(LAYERS)}}}")
     parser.add_argument("--solver", default="osqp", choices=("osqp", "closed_form"), help="filter QP solver")
     parser.add_argument(
         "--omega",
-        type=float,
+        type=nonnegative_float,
         default=0.0,
-        help="bound on |d_dot| [m/s^3] in the filter's iota (default 0, the paper's design assumption)",
+        help="bound on |d_dot| [m/s^3] in the filter's iota (default: %(default)s, the paper's design assumption)",
     )
-    parser.add_argument("--timing-steps", type=int, default=2000, help="steps timed per variant (0: skip timing)")
-    parser.add_argument("--out", default="results/highway", help="output directory (default results/highway)")
+    parser.add_argument(
+        "--timing-steps", type=nonnegative_int, default=2000, help="steps timed per variant (0: skip timing)"
+    )
+    parser.add_argument("--out", default="results/highway", help="output directory")
     parser.add_argument("--fresh", action="store_true", help="ignore finished episodes of an earlier run")
+    parser.add_argument("--no-plots", action="store_true", help="do not write the summary figure highway.png")
 
 
 def _split(text: str, valid, what: str) -> list[str]:
@@ -258,21 +271,86 @@ def render_markdown(rows: list[dict], timing: dict | None, meta: dict) -> str:
     return out.getvalue()
 
 
-def run(args) -> int:
-    from tqdm import tqdm
+AGENT_LABELS = {"random": "random actions", "idm": "IDM driver", "linear": "linear driver",
+                "full_throttle": "full throttle"}  # fmt: skip
+LAYER_COLORS = {"none": "0.55", "dopcbf": "tab:blue", "docbf": "tab:red", "cbf": "tab:orange", "robust": "tab:purple"}
+LAYER_LABELS = {"none": "no filter", "dopcbf": "DOp-CBF", "docbf": "DO-CBF", "cbf": "regular CBF", "robust": "robust"}
+FIGURE_PANELS = (
+    ("own_violation_episodes_pct", "episodes with an own violation [%]\n(h_true < 0 not caused by a cut-in)"),
+    ("collisions", "collisions (own + cut-in)"),
+    ("min_h_true", "worst safety margin min h_true [m]\n(< 0: unsafe)"),
+)
 
+
+def summary_figure(rows: list[dict], path: str) -> str:
+    """``highway.png``: per scenario and agent, one bar per filter layer for violations, collisions, min h_true."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
+
+    groups = list(dict.fromkeys((r["scenario"], r["agent"]) for r in rows))
+    layers = list(dict.fromkeys(r["layer"] for r in rows))
+    by = {(r["scenario"], r["agent"], r["layer"]): r for r in rows}
+    width = 0.8 / len(layers)
+    fig, axes = plt.subplots(1, len(FIGURE_PANELS), figsize=(5.2 * len(FIGURE_PANELS), max(3.2, 1.2 + 0.5 * len(groups) * len(layers))),
+                             sharey=True)  # fmt: skip
+    for ax, (key, title) in zip(axes, FIGURE_PANELS, strict=True):
+        top = 0.0
+        for j, layer in enumerate(layers):
+            ys, vals = [], []
+            for i, g in enumerate(groups):
+                r = by.get((*g, layer))
+                if r is None:
+                    continue
+                v = r.get(key)
+                if v is None or (isinstance(v, float) and not math.isfinite(v)):
+                    continue
+                ys.append(i + (j - (len(layers) - 1) / 2) * width)
+                vals.append(float(v))
+            color = LAYER_COLORS.get(layer, f"C{j}")
+            top = max([top, *vals])
+            ax.barh(ys, vals, height=width * 0.9, color=color, label=LAYER_LABELS.get(layer, layer))
+            for y, v in zip(ys, vals, strict=True):
+                if v == 0:  # a zero is a result: mark it
+                    ax.plot(0, y, marker="D", mfc="white", mec=color, mew=1.5, ms=6, zorder=3, clip_on=False)
+                ax.annotate(f"{v:.3g}", (v, y), xytext=(6, 0), textcoords="offset points", va="center", fontsize=7)
+        ax.axvline(0.0, color="k", lw=0.8)
+        ax.set_title(title, fontsize=9)
+        ax.grid(alpha=0.3, axis="x")
+        if key != "min_h_true":  # counts and shares start at 0 (and stay readable when all are 0)
+            ax.set_xlim(0, 1.15 * max(top, 1.0))
+        if key == "collisions":
+            ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    axes[0].set_yticks(range(len(groups)))
+    axes[0].set_yticklabels([f"{sc} lane{'s' if sc == 'multi' else ''}\n{AGENT_LABELS.get(ag, ag)}" for sc, ag in groups],
+                            fontsize=8)  # fmt: skip
+    axes[0].invert_yaxis()
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=9, frameon=False)
+    n = sorted({int(r["episodes"]) for r in rows})
+    fig.suptitle(f"highway-env traffic on graded roads: {'/'.join(map(str, n))} seeded episodes per bar", fontsize=10)
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
+    tmp = f"{path}.tmp{os.getpid()}.png"
+    fig.savefig(tmp, dpi=100)
+    os.replace(tmp, path)
+    plt.close(fig)
+    return path
+
+
+def run(args) -> int:
     scenarios = _split(args.scenarios, SCENARIOS, "scenarios")
     agents = _split(args.agents, AGENTS, "agents")
     layers = _split(args.layers, LAYERS, "layers")
-    if args.episodes < 1:
-        raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
-    if args.workers < 1:
-        raise ValueError(f"--workers must be >= 1, got {args.workers}")
-    if not args.duration > 0:
-        raise ValueError(f"--duration must be > 0, got {args.duration}")
-    if not (math.isfinite(args.omega) and args.omega >= 0):
-        raise ValueError(f"--omega must be >= 0, got {args.omega}")
-    os.makedirs(args.out, exist_ok=True)
+    with removed_on_error(args.out):
+        prepare_out(args.out)
+        return _run(args, scenarios, agents, layers)
+
+
+def _run(args, scenarios, agents, layers) -> int:
+    from tqdm import tqdm
+
     chash = _config_hash(args)
     cache = os.path.join(args.out, "episodes.jsonl")
     if args.fresh and os.path.exists(cache):
@@ -336,5 +414,7 @@ def run(args) -> int:
             {"meta": meta, "timing": timing, "rows": [{k: _json_safe(v) for k, v in r.items()} for r in rows]}, indent=2
         ),
     )
+    if not args.no_plots and rows:
+        summary_figure(rows, os.path.join(args.out, "highway.png"))
     print(render_markdown(rows, timing, meta))
     return 0

@@ -39,7 +39,9 @@ CLF_P = (10.0, 1000.0)
 PAPER_THREE_SECTION_PCT, PAPER_RANDOM_PCT = 11.96, 22.73
 
 
-def ablation(experiment: ExperimentConfig, three_section: RoadProfile, random_roads: list[RoadProfile]) -> list[dict[str, Any]]:
+def ablation(
+    experiment: ExperimentConfig, three_section: RoadProfile, random_roads: list[RoadProfile]
+) -> list[dict[str, Any]]:
     """One row per grid point (see the module docstring), JSON-ready."""
     env = DesignEnvelope.for_model(experiment.params)
     roads = [three_section, *random_roads]

@@ -36,11 +36,12 @@ from dopcbf_gym.metrics import mean_ci95
 from dopcbf_gym.sweep.executor import JobOutcome, map_jobs
 
 # kind -> "module:function"; each function takes (params: dict, job_dir: Path) -> dict of metrics
-JOB_KINDS: dict[str, str] = {
+_BUILTIN: dict[str, str] = {
     "rollout": "dopcbf_gym.sweep.jobs:rollout_job",
     "study": "dopcbf_gym.sweep.jobs:study_job",
     "train_eval": "dopcbf_gym.sweep.jobs:train_eval_job",
 }
+JOB_KINDS: dict[str, str] = dict(_BUILTIN)
 
 
 def write_json_atomic(path: Path, data: Any) -> None:
@@ -128,6 +129,30 @@ class SweepConfig:
                     out.append(job)
         return out
 
+    def validate(self) -> list[Job]:
+        """Check every job's parameters before any job runs; returns the jobs.
+
+        A ``ValueError`` names the first bad job (index and label), its bad key or value and a
+        close valid spelling, and how many jobs are bad in all. Kinds without a check
+        (:data:`dopcbf_gym.sweep.jobs.CHECKS`) are checked only when they run.
+        """
+        from dopcbf_gym.sweep.jobs import CHECKS
+
+        jobs = self.expand()
+        check = CHECKS.get(self.kind) if JOB_KINDS.get(self.kind) == _BUILTIN.get(self.kind) else None
+        if check is None:
+            return jobs
+        bad = []
+        for i, job in enumerate(jobs):
+            try:
+                check(job.params)
+            except (ValueError, TypeError) as exc:
+                bad.append(f"sweep {self.name!r}: job {i} ({job.label or job.id}): {str(exc).splitlines()[0]}")
+        if bad:
+            more = f" (and {len(bad) - 1} more bad job(s); nothing was run)" if len(bad) > 1 else " (nothing was run)"
+            raise ValueError(bad[0] + more)
+        return jobs
+
     def groups(self) -> list[str]:
         if self.group_by is not None:
             return list(self.group_by)
@@ -170,10 +195,12 @@ def run_sweep(
     workers: int | None = None,
     address: str | None = None,
     progress: bool = True,
+    plots: bool = True,
 ) -> dict[str, Any]:
-    """Run the sweep's unfinished jobs, then rebuild the aggregate. Returns a status summary."""
+    """Run the sweep's unfinished jobs, then rebuild the aggregate (and, with ``plots``, its figure
+    ``aggregate.png``). Returns a status summary."""
     out = Path(out)
-    jobs = config.expand()
+    jobs = config.validate()  # a typo in any job fails here, before the first job runs
     todo = []
     for job in jobs:
         d = out / "jobs" / job.id
@@ -206,6 +233,10 @@ def run_sweep(
     if bar is not None:
         bar.close()
     table = aggregate_sweep(config, out)
+    if plots and table:
+        from dopcbf_gym.sweep.plots import sweep_figure
+
+        sweep_figure(table, config.groups(), out / "aggregate.png", title=f"sweep {config.name}")
     status = {
         "jobs": len(jobs),
         "skipped_finished": skipped,

@@ -156,6 +156,7 @@ class SafetyFilter(gym.Wrapper):
         self._road_ok = self._check_road()
         self._hold = self._road_ok and self.envelope.v_min <= v <= self.envelope.v_max
         info["safety_filter"] = self._filter_info(None, None, 0.0, 0.0, False, True, None, 0.0, self.layer)
+        self.env.unwrapped.render_filter_state = info["safety_filter"]  # what the env's frame shows
         return obs, info
 
     def _check_road(self) -> bool:
@@ -207,6 +208,7 @@ class SafetyFilter(gym.Wrapper):
         info["safety_filter"] = self._filter_info(
             action_agent, action_applied, u_ref, u, intervened, feasible, terms, solve_time, active
         )
+        self.env.unwrapped.render_filter_state = info["safety_filter"]
         if terminated or truncated:
             self._needs_reset = True
         return obs, reward, terminated, truncated, info
