@@ -67,13 +67,22 @@ def atomic_save_figure(fig: Any, path: str | os.PathLike, dpi: int = 110) -> Pat
     return path
 
 
-def replace_between_markers(path: str | os.PathLike, start: str, end: str, body: str) -> Path:
-    """Replace the text between the lines ``start`` and ``end`` of a file with ``body`` (atomically)."""
+def check_markers(path: str | os.PathLike, start: str, end: str) -> Path:
+    """Check, before any work, that ``path`` exists and has the generated-section markers."""
     path = Path(path)
-    text = path.read_text()
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise OSError(f"cannot read {path}: {exc.strerror or exc}") from None
     if start not in text or end not in text:
         raise ValueError(f"{path} has no generated-section markers ({start!r} ... {end!r})")
-    head, rest = text.split(start, 1)
+    return path
+
+
+def replace_between_markers(path: str | os.PathLike, start: str, end: str, body: str) -> Path:
+    """Replace the text between the lines ``start`` and ``end`` of a file with ``body`` (atomically)."""
+    path = check_markers(path, start, end)
+    head, rest = path.read_text().split(start, 1)
     _, tail = rest.split(end, 1)
     return atomic_write_text(path, head + start + "\n" + body.strip() + "\n" + end + tail)
 

@@ -5,8 +5,11 @@
 2. The sigma study: DOp-CBF on the same road for several ``sigma``.
 3. The random-road study, DO-CBF vs DOp-CBF, batched and resumable (:func:`run_study`).
 4. A cross-check of the batched study against the scalar OSQP path on the first roads.
-5. Files in ``out``: PNG figures, ``summary.json`` (every number and the parameters),
-   CSVs, ``paper_vs_measured.md``.
+5. What certifying costs (:mod:`~dopcbf_gym.experiments.conservatism`: the gain presets and the
+   robust layer on the three-section and the random roads) and the comfort ablation
+   (:mod:`~dopcbf_gym.experiments.comfort`: where DOp-CBF is smoother than DO-CBF).
+6. Files in ``out``: PNG figures, ``summary.json`` (every number and the parameters),
+   CSVs, ``paper_vs_measured.md``, ``conservatism.md``, ``comfort.md``.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ import numpy as np
 from dopcbf_gym import _validate as V
 from dopcbf_gym.agents.nominal import CLFParams
 from dopcbf_gym.barriers import CBFGains
-from dopcbf_gym.experiments import plots
+from dopcbf_gym.experiments import comfort, conservatism, plots
 from dopcbf_gym.experiments.io import (
     atomic_write_csv,
     atomic_write_json,
@@ -47,6 +50,9 @@ OUTPUT_FILES = (
     "timeseries.csv",
     "random_roads.csv",
     "paper_vs_measured.md",
+    "conservatism.md",
+    "conservatism.png",
+    "comfort.md",
 )
 
 
@@ -72,6 +78,7 @@ class ReproduceOptions:
     solver: str = "osqp"
     dt_check: bool = True
     progress: bool = True
+    ablation_roads: int = 50
 
     def __post_init__(self) -> None:
         V.positive_int("roads", self.roads)
@@ -82,6 +89,8 @@ class ReproduceOptions:
         if isinstance(self.check_roads, bool) or not isinstance(self.check_roads, int) or self.check_roads < 0:
             raise ValueError(f"check_roads must be an int >= 0, got {self.check_roads!r}")
         object.__setattr__(self, "sigmas", tuple(V.positive("sigma", s) for s in self.sigmas))
+        if isinstance(self.ablation_roads, bool) or not isinstance(self.ablation_roads, int) or self.ablation_roads < 0:
+            raise ValueError(f"ablation_roads must be an int >= 0, got {self.ablation_roads!r}")
         if len(self.sigmas) < 1:
             raise ValueError("need at least one sigma")
 
@@ -262,8 +271,22 @@ def reproduce(opts: ReproduceOptions) -> dict[str, Any]:
         },
         "cross_check": cross,
     }
-    # 5. files
+    # 5. what certifying costs (the gain presets and the robust layer) and the comfort ablation
     t0 = time.perf_counter()
+    e3 = opts.experiment("dopcbf", solver="closed_form")
+    random_roads = [scfg.road(i) for i in range(scfg.roads)]
+    cons = conservatism.conservatism(e3, {"three-section": [road], "random": random_roads})
+    timing["conservatism"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    abl = comfort.ablation(e3, road, random_roads[: opts.ablation_roads])
+    timing["comfort_ablation"] = time.perf_counter() - t0
+    res["conservatism"] = cons
+    res["comfort_ablation"] = abl
+    # 6. files
+    t0 = time.perf_counter()
+    conservatism.figure(cons, out / "conservatism.png")
+    atomic_write_text(out / "conservatism.md", conservatism.markdown(cons) + "\n")
+    atomic_write_text(out / "comfort.md", comfort.markdown(abl) + "\n")
     plots.three_section_figure(series, out / "three_section.png")
     plots.sigma_figure(sigma_series, out / "sigma.png")
     safe = {k: (v["safe"], v["runs"]) for k, v in ((k, safety_counts(study["layers"][k])) for k in scfg.layers)}
