@@ -111,7 +111,7 @@ def test_joint_qp_equals_clf_only_nominal_behind_the_filter(layer):
     cfg = ExperimentConfig(layer=layer, horizon_s=40.0, solver="osqp")
     ref = run_experiment(cfg)
     env = GradedACCEnv(task="paper", dt=cfg.dt, substeps=cfg.substeps, road="three_section")
-    ctl = NominalController(env.model, cfg.clf, layer=layer, gains=cfg.gains, dt=cfg.dt, solver="osqp",
+    ctl = NominalController(env.model, cfg.clf, layer=layer, gains=ref.gains, dt=cfg.dt, solver="osqp",
                             state_source=env.safety_measurement)  # fmt: skip
     tr = rollout(env, ctl, seed=0, max_steps=cfg.steps)
     assert np.max(np.abs(tr["u"] - ref.trajectory["u"])) < 1e-6

@@ -27,7 +27,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--quick",
         action="store_true",
-        help="smoke run: 20 roads, closed-form QP, no OSQP cross-check or dt check (< 1 min)",
+        help="smoke run: 20 roads, closed-form QP, no OSQP cross-check, dt check, conservatism or comfort study (< 1 min)",
     )
     parser.add_argument(
         "--roads", type=positive_int, default=None, help="number of random roads (default: 1000; --quick: 20)"
@@ -66,7 +66,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--ablation-roads",
         type=nonnegative_int,
         default=None,
-        help="random roads of the comfort ablation besides the three-section road (default 50, quick 5)",
+        help="random roads of the comfort ablation besides the three-section road",
     )
     parser.add_argument(
         "--docs",
@@ -95,7 +95,8 @@ def options_from_args(args: argparse.Namespace):
         solver=args.solver or ("closed_form" if args.quick else "osqp"),
         dt_check=not args.quick,
         progress=not args.no_progress,
-        ablation_roads=args.ablation_roads if args.ablation_roads is not None else (5 if args.quick else 50),
+        ablation_roads=args.ablation_roads if args.ablation_roads is not None else 50,
+        studies=not args.quick,
     )
 
 

@@ -3,23 +3,23 @@
 The paper reports that DOp-CBF lowers the RMS of du/dt against DO-CBF by 11.96 % on the
 three-section road and 22.73 % over 1,000 random roads. The project measures the opposite
 sign on its consistent model. This ablation runs DO-CBF and DOp-CBF, with the paper's nominal
-CLF controller, over a grid of the settings that shape the comparison:
+CLF controller, at the paper's setting and with one factor changed at a time:
 
-| axis | values | why it matters |
+| axis | values (paper's first) | why it matters |
 | --- | --- | --- |
-| `leader` | the paper's (`v_lead = 20 < v_ref = 25` m/s), `v_ref <= v_lead` (the car is not pushed against the barrier) | DOp-CBF's smaller gap only matters while the barrier is active |
-| `sigma` | 0.5, 5 (paper), 50 | weight of the observer-error term in `iota` |
-| `gains` | `paper` (omega = 0), `certified` (omega(v)) | the disturbance-rate bound in `iota` |
-| `clf_p` | 10, 1000 (paper) | the CLF slack weight: how hard the nominal controller pulls towards `v_ref` |
+| `leader` | `v_lead = 20 < v_ref = 25` m/s; `v_ref = v_lead = 20` m/s (the car is not pushed against the barrier) | DOp-CBF's smaller gap only matters while the barrier is active |
+| `sigma` | 5; 0.5; 50; 500 | weight of the observer-error term in `iota` |
+| `gains` | `paper` (omega = 0); `certified` (omega(v)) | the disturbance-rate bound in `iota` |
+| `clf_p` | 1000; 10 | the CLF slack weight: how hard the nominal controller pulls towards `v_ref` |
 
-and reports, per setting, the improvement ``100 (rms_DO - rms_DOp) / rms_DO`` [%] on the
+(the full factorial grid costs 6x as much), and reports, per setting, the improvement ``100 (rms_DO - rms_DOp) / rms_DO`` [%] on the
 three-section road and its mean and share of roads > 0 over random roads (batched, as
-:func:`~dopcbf_gym.experiments.batch.simulate_batch`).
+:func:`~dopcbf_gym.experiments.batch.simulate_batch`). Not covered: a braking leader (the
+batched study drives the paper's constant one).
 """
 
 from __future__ import annotations
 
-import itertools
 from typing import Any
 
 import numpy as np
@@ -31,10 +31,25 @@ from dopcbf_gym.metrics import improvement_pct, summarize
 from dopcbf_gym.roads import RoadProfile
 
 #: leader scenario -> (leader speed, v_ref) [m/s]
-LEADERS = {"paper (v_lead 20 < v_ref 25)": (20.0, 25.0), "v_ref <= v_lead (20 = 20)": (20.0, 20.0)}
-SIGMAS = (0.5, 5.0, 50.0)
-GAINS = ("paper", "certified")
-CLF_P = (10.0, 1000.0)
+LEADERS = {"v_lead 20 < v_ref 25 (paper)": (20.0, 25.0), "v_ref = v_lead = 20": (20.0, 20.0)}
+#: the axes, the paper's value first
+AXES = {
+    "leader": tuple(LEADERS),
+    "sigma": (5.0, 0.5, 50.0, 500.0),
+    "gains": ("paper", "certified"),
+    "clf_p": (1000.0, 10.0),
+}
+
+
+def grid() -> list[dict[str, Any]]:
+    """The paper's setting, then each axis's other values with the rest at the paper's."""
+    base = {k: v[0] for k, v in AXES.items()}
+    points = [dict(base)]
+    for axis, values in AXES.items():
+        points += [{**base, axis: v} for v in values[1:]]
+    return points
+
+
 #: the paper's figures [%]
 PAPER_THREE_SECTION_PCT, PAPER_RANDOM_PCT = 11.96, 22.73
 
@@ -46,7 +61,9 @@ def ablation(
     env = DesignEnvelope.for_model(experiment.params)
     roads = [three_section, *random_roads]
     rows = []
-    for (leader, (v_lead, v_ref)), sigma, gname, p in itertools.product(LEADERS.items(), SIGMAS, GAINS, CLF_P):
+    for point in grid():
+        leader, sigma, gname, p = point["leader"], point["sigma"], point["gains"], point["clf_p"]
+        v_lead, v_ref = LEADERS[leader]
         gains = preset_gains(gname, env, base=experiment.gains.replace(sigma=sigma), g=experiment.params.g)
         clf = experiment.clf.__class__(v_ref=v_ref, gamma=experiment.clf.gamma, p=p)
         rms = {}

@@ -51,9 +51,10 @@ OUTPUT_FILES = (
     "random_roads.csv",
     "paper_vs_measured.md",
     "conservatism.md",
-    "conservatism.png",
     "comfort.md",
 )
+#: written unless the studies are skipped (``--quick``)
+STUDY_FILES = ("conservatism.png",)
 
 
 @dataclass(frozen=True)
@@ -79,6 +80,7 @@ class ReproduceOptions:
     dt_check: bool = True
     progress: bool = True
     ablation_roads: int = 50
+    studies: bool = True
 
     def __post_init__(self) -> None:
         V.positive_int("roads", self.roads)
@@ -272,21 +274,25 @@ def reproduce(opts: ReproduceOptions) -> dict[str, Any]:
         "cross_check": cross,
     }
     # 5. what certifying costs (the gain presets and the robust layer) and the comfort ablation
-    t0 = time.perf_counter()
-    e3 = opts.experiment("dopcbf", solver="closed_form")
-    random_roads = [scfg.road(i) for i in range(scfg.roads)]
-    cons = conservatism.conservatism(e3, {"three-section": [road], "random": random_roads})
-    timing["conservatism"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    abl = comfort.ablation(e3, road, random_roads[: opts.ablation_roads])
-    timing["comfort_ablation"] = time.perf_counter() - t0
+    cons = abl = None
+    if opts.studies:
+        t0 = time.perf_counter()
+        e3 = opts.experiment("dopcbf", solver="closed_form")
+        random_roads = [scfg.road(i) for i in range(scfg.roads)]
+        cons = conservatism.conservatism(e3, {"three-section": [road], "random": random_roads})
+        timing["conservatism"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        abl = comfort.ablation(e3, road, random_roads[: opts.ablation_roads])
+        timing["comfort_ablation"] = time.perf_counter() - t0
     res["conservatism"] = cons
     res["comfort_ablation"] = abl
     # 6. files
     t0 = time.perf_counter()
-    conservatism.figure(cons, out / "conservatism.png")
-    atomic_write_text(out / "conservatism.md", conservatism.markdown(cons) + "\n")
-    atomic_write_text(out / "comfort.md", comfort.markdown(abl) + "\n")
+    skipped = "Not run (`--quick`); `dopcbf reproduce` runs it.\n"
+    if cons is not None:
+        conservatism.figure(cons, out / "conservatism.png")
+    atomic_write_text(out / "conservatism.md", skipped if cons is None else conservatism.markdown(cons) + "\n")
+    atomic_write_text(out / "comfort.md", skipped if abl is None else comfort.markdown(abl) + "\n")
     plots.three_section_figure(series, out / "three_section.png")
     plots.sigma_figure(sigma_series, out / "sigma.png")
     safe = {k: (v["safe"], v["runs"]) for k, v in ((k, safety_counts(study["layers"][k])) for k in scfg.layers)}

@@ -13,6 +13,7 @@ The regular CBF and the robust layer have no disturbance knowledge: their CLF us
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -21,6 +22,7 @@ import numpy as np
 from dopcbf_gym import _validate as V
 from dopcbf_gym.agents.nominal import CLFParams, NominalController
 from dopcbf_gym.barriers import ACCBarrier, CBFGains
+from dopcbf_gym.envelope import EnvelopeWarning
 from dopcbf_gym.envs.graded_acc import GradedACCEnv
 from dopcbf_gym.metrics import summarize
 from dopcbf_gym.model import ACCModel, VehicleParams
@@ -163,7 +165,10 @@ def build(cfg: ExperimentConfig, road: RoadProfile | None = None, gains: CBFGain
     )
     if gains is None:
         gains = effective_gains(cfg.gains, cfg.preset, road, cfg.v_max, cfg.params.g)
-    filt = SafetyFilter(env, layer=cfg.layer, gains=gains, solver=cfg.solver, timing=cfg.timing)
+    with warnings.catch_warnings():
+        if cfg.preset == "paper":  # the paper's omega = 0 is chosen on purpose here: no EnvelopeWarning
+            warnings.simplefilter("ignore", EnvelopeWarning)
+        filt = SafetyFilter(env, layer=cfg.layer, gains=gains, solver=cfg.solver, timing=cfg.timing)
     nominal = NominalController.behind(filt, cfg.clf)
     return env, filt, nominal, road, gains
 
