@@ -252,3 +252,17 @@ def test_stress_job_is_deterministic():
     a = run_job(cfg, "default", "braking", "none", 3)
     b = run_job(cfg, "default", "braking", "none", 3)
     assert a == b
+
+
+@pytest.mark.slow
+def test_full_stress_suite_meets_its_targets(tmp_path):
+    """The default `dopcbf stress` grid (13,440 episodes, ~5 min): inside the envelope the default
+    has no violation or collision; outside, every violation is flagged first; the additive robust
+    fallback has none anywhere."""
+    rows = run_stress(StressConfig(), tmp_path)
+    default = [r for r in rows if r["setting"] in ("default", "default, undeclared roads")]
+    assert sum(r["violations"] + r["collisions"] for r in default if r["inside"]) == 0
+    assert sum(r["unflagged_violations"] for r in default) == 0
+    fb = [r for r in rows if r["setting"] == "default + robust fallback"]
+    assert sum(r["violations"] + r["collisions"] for r in fb) == 0
+    assert sum(r["episodes"] for r in rows) >= 10_000
