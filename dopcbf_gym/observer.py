@@ -174,25 +174,47 @@ class RoadGradeObserver:
         self.d_hat: float = 0.0
         self.error_bound: float = self.e0_bound
 
-    def reset(self, v0: float, d_hat0: float = 0.0) -> float:
-        self.v = float(v0)
-        self.d_hat = float(d_hat0)
+    def reset(self, v0: ArrayLike, d_hat0: float = 0.0) -> ArrayLike:
+        """Start at speed ``v0`` [m/s] with estimate ``d_hat0``; an array ``v0`` starts one observer per row."""
+        if isinstance(v0, np.ndarray):
+            self.v = np.array(v0, dtype=float)
+            self.d_hat = np.full(self.v.shape, float(d_hat0))
+            self.error_bound = np.full(self.v.shape, self.e0_bound)
+        else:
+            self.v = float(v0)
+            self.d_hat = float(d_hat0)
+            self.error_bound = self.e0_bound
         self.z = self.d_hat - self.gain_d * self.v
-        self.error_bound = self.e0_bound
         return self.d_hat
 
-    def update(self, u: float, v_new: float) -> float:
-        """Advance one period with applied acceleration ``u`` and the speed measured at its end."""
+    def reset_rows(self, index: np.ndarray, v0: np.ndarray, d_hat0: float = 0.0) -> None:
+        """Restart the rows ``index`` of a batched observer (the arrays are replaced, never written in place)."""
+        if not isinstance(self.z, np.ndarray):
+            raise RuntimeError("reset_rows() needs a batched observer: reset() it with an array first")
+        v, d_hat, z, eb = (np.array(a, copy=True) for a in (self.v, self.d_hat, self.z, self.error_bound))
+        v[index] = v0
+        d_hat[index] = d_hat0
+        z[index] = d_hat0 - self.gain_d * v[index]
+        eb[index] = self.e0_bound
+        self.v, self.d_hat, self.z, self.error_bound = v, d_hat, z, eb
+
+    def update(self, u: ArrayLike, v_new: ArrayLike) -> ArrayLike:
+        """Advance one period with applied acceleration ``u`` and the speed measured at its end (floats or rows)."""
         if self.z is None:
             raise RuntimeError("observer used before reset()")
         self.z, self.d_hat = road_grade_observer_step(self.z, self.v, v_new, u, self.gain_d, self.dt, self.model)
-        omega = self.omega + self.model.params.g * self.kappa_max * max(abs(self.v), abs(v_new))
+        if self.kappa_max == 0.0:
+            omega = self.omega
+        elif isinstance(v_new, np.ndarray) or isinstance(self.v, np.ndarray):
+            omega = self.omega + self.model.params.g * self.kappa_max * np.maximum(np.abs(self.v), np.abs(v_new))
+        else:
+            omega = self.omega + self.model.params.g * self.kappa_max * max(abs(self.v), abs(v_new))
         self.v = v_new
         self.error_bound = error_bound_step(self.error_bound, self.gain, self.dt, omega, v_new)
         return self.d_hat
 
     @property
-    def theta_hat(self) -> float:
+    def theta_hat(self) -> ArrayLike:
         p = self.model.params
         return theta_from_disturbance(self.d_hat, p.g, p.theta_max)
 

@@ -11,7 +11,7 @@ import gymnasium as gym
 import numpy as np
 
 from dopcbf_gym import _validate as V
-from dopcbf_gym.barriers import ACCBarrier, CBFGains, more_restrictive
+from dopcbf_gym.barriers import ACCBarrier, CBFGains
 from dopcbf_gym.envelope import (
     FALLBACK_LAYERS,
     DesignEnvelope,
@@ -20,6 +20,7 @@ from dopcbf_gym.envelope import (
     resolve_gains,
     warn_if_uncertified,
 )
+from dopcbf_gym.filter_step import decide, observe
 from dopcbf_gym.interface import DeclaresRoad, SafetyInterface
 from dopcbf_gym.model import ACCModel
 from dopcbf_gym.observer import RoadGradeObserver
@@ -141,6 +142,12 @@ class SafetyFilter(gym.Wrapper):
         # the plant's true input bounds (the agent's action space maps onto them)
         pm = iface.acc_model.params
         self.qp = ScalarFilterQP(float(pm.u_min), float(pm.u_max), solver=self.solver)
+
+        def project(u_ref, a, b):
+            res = self.qp.solve(u_ref, a, b)
+            return float(res.u), bool(res.feasible), res.solve_time
+
+        self._project = project
         self._needs_reset = True
         self._mon = self.monitor.initial()
         self._road_ok = True
@@ -184,30 +191,21 @@ class SafetyFilter(gym.Wrapper):
         action_agent = np.array(action, dtype=np.float64, copy=True)  # never touch the caller's array
         u_ref = float(iface.action_to_accel(action_agent))  # validates shape and finiteness
         D, v, v_lead = iface.safety_measurement()
-        terms = self.barrier.terms(D, v, v_lead, self.observer.d_hat)
-        active = self.layer
-        if self.fallback_barrier is not None and not self._hold:  # the fallback's row on top of the layer's
-            terms = more_restrictive(terms, self.fallback_barrier.terms(D, v, v_lead, self.observer.d_hat))
-            active = self.fallback
-        if active == "none":
-            u, feasible, solve_time = u_ref, bool(terms.a * u_ref >= terms.b), 0.0
-        else:
-            res = self.qp.solve(u_ref, terms.a, terms.b)
-            u, feasible, solve_time = float(res.u), bool(res.feasible), res.solve_time
-        intervened = abs(u - u_ref) > self.intervention_tol
+        dec = decide(self.layer, self.barrier, self.fallback_barrier, D, v, v_lead, self.observer.d_hat, u_ref,
+                     self._hold, self._project, self.intervention_tol)  # fmt: skip
+        u, intervened = dec.u, dec.intervened
         action_applied = iface.accel_to_action(u) if intervened else action_agent
         obs, reward, terminated, truncated, info = self.env.step(action_applied)
         _, v_new, _ = iface.safety_measurement()
-        self.observer.update(u, v_new)
-        self._mon, flags = self.monitor.step(self._mon, v, v_new, u)
-        self._hold = bool(flags.hold) and self._road_ok
+        self._mon, self._hold = observe(self.observer, self.monitor, self._mon, u, v_new, self._road_ok)
         if self.intervention_penalty > 0.0 and intervened:
             reward = float(reward) - self.intervention_penalty * float(
                 np.abs(np.asarray(action_applied) - np.clip(action_agent, -1.0, 1.0)).sum()
             )
         info["safety_filter"] = self._filter_info(
-            action_agent, action_applied, u_ref, u, intervened, feasible, terms, solve_time, active
-        )
+            action_agent, action_applied, u_ref, u, intervened, dec.feasible, dec.terms, dec.solve_time,
+            self.fallback if dec.fallback_active else self.layer,
+        )  # fmt: skip
         self.env.unwrapped.render_filter_state = info["safety_filter"]
         if terminated or truncated:
             self._needs_reset = True
