@@ -22,14 +22,15 @@ from typing import NamedTuple
 import numpy as np
 
 from dopcbf_gym import _validate as V
-from dopcbf_gym.barriers import ACCBarrier, CBFGains, more_restrictive, true_barrier
+from dopcbf_gym.barriers import ACCBarrier, CBFGains, true_barrier
 from dopcbf_gym.envelope import FALLBACK_LAYERS, DesignEnvelope, EnvelopeMonitor, resolve_gains, warn_if_uncertified
 from dopcbf_gym.envs.graded_acc import GradedACCConfig, acc_observation
 from dopcbf_gym.envs.leaders import SWITCH_TOL_S, LeaderPlan, leader_speed_limit
 from dopcbf_gym.envs.rewards import reward_terms
+from dopcbf_gym.filter_step import decide, observe
 from dopcbf_gym.interface import piecewise_accel_to_action, piecewise_action_to_accel
 from dopcbf_gym.model import ACCModel
-from dopcbf_gym.observer import RoadGradeObserver, error_bound_step, road_grade_observer_step, theta_from_disturbance
+from dopcbf_gym.observer import RoadGradeObserver
 from dopcbf_gym.qp import SOLVERS, ScalarFilterQP, project_1d
 from dopcbf_gym.roads import RoadBatch, RoadProfile
 
@@ -140,17 +141,15 @@ class BatchedACC:
             self.mon = self.monitor.initial(self.n)
             self.road_ok = np.ones(self.n, dtype=bool)
             self.hold = np.ones(self.n, dtype=bool)
-            # one validated source for the discrete gain and the initial error bound
-            ref = RoadGradeObserver(
+            self.observer = RoadGradeObserver(
                 self.filter_model,
                 self.gains.observer_gain,
                 cfg.dt,
                 omega=self.gains.omega,
                 discretization=observer_discretization,
+                kappa_max=self.gains.kappa_max,
             )
-            self._gain_d, self._e0 = ref.gain_d, ref.e0_bound
-            self.z, self.d_hat, self.v_obs = z.copy(), z.copy(), z.copy()
-            self.error_bound = np.full(self.n, self._e0)
+            self.observer.reset(z.copy())
             self._qps = (
                 [ScalarFilterQP(self._u_min, self._u_max, solver="osqp") for _ in range(self.n)]
                 if self.solver == "osqp" and self.layer != "none"
@@ -197,14 +196,7 @@ class BatchedACC:
             self._lead_min[index] = [p.min_speed for p in lead_plans]
             self._lead_max[index] = [p.max_speed for p in lead_plans]
         if self.layer is not None:
-            self.v_obs = self.v_obs.copy()
-            self.v_obs[index] = self.v[index]
-            self.d_hat = self.d_hat.copy()
-            self.d_hat[index] = 0.0
-            self.z = self.z.copy()
-            self.z[index] = 0.0 - self._gain_d * self.v[index]
-            self.error_bound = self.error_bound.copy()
-            self.error_bound[index] = self._e0
+            self.observer.reset_rows(index, self.v[index])
             init = self.monitor.initial(len(index))
             self.mon = type(self.mon)(*(np.array(a, copy=True) for a in self.mon))
             for a, b in zip(self.mon, init, strict=True):
@@ -257,9 +249,27 @@ class BatchedACC:
 
     # --- the filter ----------------------------------------------------------------------
     @property
+    def d_hat(self) -> np.ndarray:
+        """The observers' estimates [m/s^2], one per row."""
+        return self.observer.d_hat
+
+    @property
+    def z(self) -> np.ndarray:
+        return self.observer.z
+
+    @property
+    def v_obs(self) -> np.ndarray:
+        """The speeds [m/s] the observers last saw."""
+        return self.observer.v
+
+    @property
+    def error_bound(self) -> np.ndarray:
+        """The observers' error bounds [m/s^2]."""
+        return self.observer.error_bound
+
+    @property
     def theta_hat(self) -> np.ndarray:
-        p = self.filter_model.params
-        return theta_from_disturbance(self.d_hat, p.g, p.theta_max)
+        return self.observer.theta_hat
 
     def _project(self, u_ref, a, b, active):
         if self._qps is None:
@@ -286,24 +296,13 @@ class BatchedACC:
             u = piecewise_action_to_accel(action, u_min, u_max)
         else:
             u_ref = piecewise_action_to_accel(action, u_min, u_max)
-            terms = self.barrier.terms(self.D, self.v, self.v_lead, self.d_hat)
-            fb = None
-            if self.fallback_barrier is not None:
-                fb = ~self.hold
-                if fb.any():  # the fallback's row on top of the layer's, where the assumptions fail
-                    both = more_restrictive(terms, self.fallback_barrier.terms(self.D, self.v, self.v_lead, self.d_hat))
-                    terms = type(terms)(*(np.where(fb, x, y) for x, y in zip(both, terms, strict=True)))
-            if self.layer == "none":
-                u_f, feasible = u_ref, terms.a * u_ref >= terms.b
-            else:
-                u_f, feasible = self._project(
-                    u_ref, terms.a, terms.b, np.ones(self.n, dtype=bool) if active is None else active
-                )
-            intervened = np.abs(u_f - u_ref) > self.intervention_tol
-            applied = np.where(intervened, piecewise_accel_to_action(u_f, u_min, u_max), action)
+            act = np.ones(self.n, dtype=bool) if active is None else active
+            dec = decide(self.layer, self.barrier, self.fallback_barrier, self.D, self.v, self.v_lead, self.d_hat,
+                         u_ref, self.hold, lambda ur, a, b: (*self._project(ur, a, b, act), 0.0),
+                         self.intervention_tol)  # fmt: skip
+            applied = np.where(dec.intervened, piecewise_accel_to_action(dec.u, u_min, u_max), action)
             u = piecewise_action_to_accel(applied, u_min, u_max)  # what the env makes of the applied action
-            f = (action, applied, u_ref, u_f, intervened, feasible, terms.h, terms.iota)
-            v_before = self.v
+            f = (action, applied, u_ref, dec.u, dec.intervened, dec.feasible, dec.terms.h, dec.terms.iota)
         a_lead = self._leader_accel()
         self.D, self.v, self.s, self.v_lead = self.plant.step(
             self.D, self.v, self.s, self.v_lead, u, cfg.dt, self.roads.grade, cfg.substeps, a_lead
@@ -316,18 +315,7 @@ class BatchedACC:
         jerk = (u - self.u_prev) / cfg.dt
         self.u_prev = u
         if f is not None:
-            omega = (
-                self.gains.omega_at(np.maximum(np.abs(self.v_obs), np.abs(self.v)), self.filter_model.params.g)
-                if self.gains.kappa_max
-                else self.gains.omega
-            )
-            self.z, self.d_hat = road_grade_observer_step(
-                self.z, self.v_obs, self.v, f[3], self._gain_d, cfg.dt, self.filter_model
-            )
-            self.v_obs = self.v
-            self.error_bound = error_bound_step(self.error_bound, self.gains.observer_gain, cfg.dt, omega, self.v)
-            self.mon, flags = self.monitor.step(self.mon, v_before, self.v, f[3])
-            self.hold = flags.hold & self.road_ok
+            self.mon, self.hold = observe(self.observer, self.monitor, self.mon, dec.u, self.v, self.road_ok)
             if self.intervention_penalty > 0.0:
                 reward = reward - self.intervention_penalty * np.where(
                     f[4], np.abs(f[1] - np.clip(action, -1.0, 1.0)), 0.0
@@ -337,7 +325,7 @@ class BatchedACC:
             return StepResult(reward, collided, u, jerk, eff_t, jerk_t, coll_t, alive_t, theta, h_true, *(None,) * 8)
         return StepResult(
             reward, collided, u, jerk, eff_t, jerk_t, coll_t, alive_t, theta, h_true, *f, self.hold,
-            np.zeros(self.n, dtype=bool) if fb is None else fb,
+            dec.fallback_active,
         )  # fmt: skip
 
     def measure(self) -> tuple[np.ndarray, np.ndarray]:
