@@ -96,16 +96,21 @@ def decide(
 
 def observe(
     observer: RoadGradeObserver,
-    monitor: EnvelopeMonitor,
-    mon: MonitorState,
+    monitor: EnvelopeMonitor | None,
+    mon: MonitorState | None,
     u: ArrayLike,
     v_new: ArrayLike,
     road_ok: ArrayLike,
 ) -> tuple[MonitorState, ArrayLike]:
     """After the plant moved: advance the observer with the applied ``u`` [m/s^2] and the measured
-    ``v_new`` [m/s], then the envelope monitor. Returns the monitor's state and ``assumptions_hold``."""
+    ``v_new`` [m/s], then the envelope monitor. Returns the monitor's state and ``assumptions_hold``.
+
+    ``monitor=None`` skips the monitor (the road study, which does not report it): ``(None, road_ok)``.
+    """
     v_prev = observer.v
     observer.update(u, v_new)
+    if monitor is None:
+        return None, road_ok
     mon, flags = monitor.step(mon, v_prev, v_new, u)
     if isinstance(flags.hold, np.ndarray):
         return mon, flags.hold & road_ok

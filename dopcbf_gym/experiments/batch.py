@@ -1,9 +1,10 @@
 """The same experiment as :func:`dopcbf_gym.experiments.runner.run_experiment`, on ``N`` roads at once.
 
-A small loop over time whose every line is a core function on arrays with a leading road
-axis: :meth:`RoadBatch.grade`, :meth:`ACCModel.step` (RK4), :meth:`ACCBarrier.terms`,
-:func:`clf_cbf_closed_form` (= CLF minimiser clipped by :func:`project_1d`, what the filter
-does), :func:`road_grade_observer_step`, :func:`true_barrier` and :func:`reward_terms`. The
+A small loop over time on arrays with a leading road axis: the paper's nominal controller
+(:func:`clf_unconstrained`, bounded), the filter's step (:func:`~dopcbf_gym.filter_step.decide`
+and :func:`~dopcbf_gym.filter_step.observe`, as the wrapper and the batched engine), the
+plant (:meth:`ACCModel.step`, RK4 on :meth:`RoadBatch.grade`), :func:`true_barrier` and
+:func:`reward_terms`. The
 recording convention is that of :func:`dopcbf_gym.rollout.rollout` (state after the step,
 input applied during it, barrier at the decision), so each road's record is a
 :class:`Trajectory` that :func:`dopcbf_gym.metrics.summarize` reads like any other. Roads are
@@ -18,12 +19,13 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from dopcbf_gym.agents.nominal import clf_cbf_closed_form, clf_unconstrained
+from dopcbf_gym.agents.nominal import clf_unconstrained
 from dopcbf_gym.barriers import ACCBarrier, CBFGains, true_barrier
 from dopcbf_gym.envs.rewards import RewardConfig, reward_terms
 from dopcbf_gym.experiments.runner import ExperimentConfig, effective_gains
+from dopcbf_gym.filter_step import closed_form, decide, observe
 from dopcbf_gym.model import ACCModel
-from dopcbf_gym.observer import discrete_gain, road_grade_observer_step, theta_from_disturbance
+from dopcbf_gym.observer import RoadGradeObserver, theta_from_disturbance
 from dopcbf_gym.roads import RoadBatch, RoadProfile
 from dopcbf_gym.rollout import Trajectory
 
@@ -59,14 +61,13 @@ def simulate_batch(
     informed = barrier.uses_observer
     n, steps, dt = batch.n, cfg.steps, cfg.dt
     u_min, u_max = float(p.u_min), float(p.u_max)
-    gain_d = discrete_gain(gains.observer_gain, dt)
-
     D = np.full(n, float(cfg.initial_gap))
     v = np.full(n, float(cfg.initial_speed))
     s = np.zeros(n)
     v_lead = np.full(n, float(cfg.leader_speed))
-    d_hat = np.zeros(n)
-    z = d_hat - gain_d * v
+    observer = RoadGradeObserver(model, gains.observer_gain, dt, omega=gains.omega, kappa_max=gains.kappa_max)
+    observer.reset(v)
+    project = closed_form(u_min, u_max)
     zero = np.zeros(n)
 
     names = CORE + (EXTRA if full else ())
@@ -74,23 +75,20 @@ def simulate_batch(
     intervened = np.empty((n, steps), dtype=bool)
     feasible = np.empty((n, steps), dtype=bool)
     for k in range(steps):
-        d_ctl = d_hat if informed else zero
-        terms = barrier.terms(D, v, v_lead, d_hat)
-        u_ref = clf_unconstrained(v, d_ctl, model, cfg.clf)
-        u, ok = clf_cbf_closed_form(v, d_ctl, terms.a, terms.b, model, cfg.clf, u_min, u_max)
-        # the filter's own bound clip of the nominal input happens inside the nominal here;
-        # the filter counts an intervention when the barrier moves the (bounded) nominal input
-        u_nom = np.clip(u_ref, u_min, u_max)
-        v_prev = v
+        # the paper's nominal controller (CLF minimiser, bounded), then the filter's step
+        u_nom = np.clip(clf_unconstrained(v, observer.d_hat if informed else zero, model, cfg.clf), u_min, u_max)
+        dec = decide(cfg.layer, barrier, None, D, v, v_lead, observer.d_hat, u_nom, True, project, 1e-6)
+        u, terms = dec.u, dec.terms
         D, v, s, v_lead = model.step(D, v, s, v_lead, u, dt, batch.grade, cfg.substeps)
-        z, d_hat = road_grade_observer_step(z, v_prev, v, u, gain_d, dt, model)
+        observe(observer, None, None, u, v, True)
+        d_hat = observer.d_hat
         theta = batch.grade(s)
         rec["D"][:, k] = D
         rec["v"][:, k] = v
         rec["u"][:, k] = u
         rec["h_true"][:, k] = true_barrier(D, v, theta, model)
-        intervened[:, k] = np.abs(u - u_nom) > 1e-6
-        feasible[:, k] = ok
+        intervened[:, k] = dec.intervened
+        feasible[:, k] = dec.feasible
         if full:
             rec["s"][:, k] = s
             rec["u_agent"][:, k] = u_nom
