@@ -54,10 +54,17 @@ LEADERS = ("constant", "braking", "hwfet", "stop_and_go")
 MISMATCHES = {"none": (1.0, 1.0), "heavy": (1.1, 0.8), "light": (0.9, 1.2)}  # plant (mass, drag) factors
 #: filter settings: name -> (layer, gains, fallback, roads declared to the monitor)
 SETTINGS = {
-    "default": ("dopcbf", None, None, True),
-    "default, undeclared roads": ("dopcbf", None, None, False),
-    "default + robust fallback": ("dopcbf", None, "robust", True),
+    "certified": ("dopcbf", None, None, True),
+    "undeclared": ("dopcbf", None, None, False),
+    "fallback": ("dopcbf", None, "robust", True),
     "paper": ("dopcbf", "paper", None, True),
+}
+#: how the report names the settings
+SETTING_LABELS = {
+    "certified": "default (certified)",
+    "undeclared": "default, undeclared roads",
+    "fallback": "default + robust fallback",
+    "paper": "paper (omega = 0)",
 }
 #: a true barrier below this [m] counts as a violation (round-off is ~1e-12 m)
 VIOLATION_TOL_M = 1e-6
@@ -390,6 +397,8 @@ def markdown_table(rows: list[dict[str, Any]], keys: tuple[str, ...]) -> str:
             return f"{100 * v:.1f} %"
         if isinstance(v, bool):
             return "inside" if v else "outside"
+        if c == "setting":
+            return SETTING_LABELS.get(v, v)
         return f"{v:,}" if isinstance(v, int) else str(v)
 
     lines = ["| " + " | ".join(head.get(c, c.replace("_", " ")) for c in cols) + " |", "|" + " --- |" * len(cols)]

@@ -78,6 +78,7 @@ def test_missing_policies_leave_no_out_directory(tmp_path):
             "dopcbf_gym.evaluation.evaluate_batched",
         ),
         (["benchmark", "--rows", "idm", "--out", "{bad}"], "dopcbf_gym.rl_benchmark.run.evaluate_all"),
+        (["stress", "--episodes", "1", "--out", "{bad}"], "dopcbf_gym.stress.run_job"),
     ],
 )
 def test_unwritable_outputs_fail_before_the_work(tmp_path, capsys, monkeypatch, argv, work):
@@ -124,7 +125,7 @@ def test_every_command_help_shows_defaults_choices_and_its_docs_page():
 
     root = Path(__file__).resolve().parents[1]
     commands = _subparsers()
-    assert set(commands) == {"benchmark", "train", "eval", "reproduce", "bench", "highway", "sweep"}
+    assert set(commands) == {"benchmark", "train", "eval", "reproduce", "bench", "highway", "sweep", "stress"}
     for name, p in commands.items():
         text = p.format_help()
         page = re.search(r"docs: (\S+)\s*$", text)

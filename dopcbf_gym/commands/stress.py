@@ -27,19 +27,21 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--horizon", type=positive_float, default=60.0, help="episode length [s] (default: %(default)s)"
     )
     parser.add_argument("--out", default="results/stress", help="output directory (default: %(default)s)")
-    for name, options in (
-        ("families", ROAD_FAMILIES),
-        ("agents", AGENTS),
-        ("leaders", LEADERS),
-        ("mismatches", tuple(MISMATCHES)),
+    for name, metavar, options in (
+        ("families", "FAMILY", ROAD_FAMILIES),
+        ("agents", "AGENT", AGENTS),
+        ("leaders", "LEADER", LEADERS),
+        ("mismatches", "MISMATCH", tuple(MISMATCHES)),
     ):
         parser.add_argument(
-            f"--{name}", nargs="+", choices=options, default=list(options), metavar=name[:-1].upper(),
-            help=f"subset (default: all): {', '.join(options)}",
+            f"--{name}", nargs="+", choices=options, default=list(options), metavar=metavar,
+            help=f"the {name} to run, of: {', '.join(options)}",
         )  # fmt: skip
     parser.add_argument(
         "--settings", nargs="+", choices=tuple(SETTINGS), default=list(SETTINGS), metavar="SETTING",
-        help="filter settings (default: all): " + "; ".join(SETTINGS),
+        help="the filter settings to run, of: " + ", ".join(SETTINGS)
+        + " (certified: the filter as it ships; undeclared: roads hidden from the monitor; fallback: robust fallback; "
+        "paper: omega = 0)",
     )  # fmt: skip
     parser.add_argument("--seed", type=int, default=0, help="base seed (default: %(default)s)")
     parser.add_argument("--no-resume", action="store_true", help="recompute jobs already in --out")
