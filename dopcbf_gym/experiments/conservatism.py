@@ -113,7 +113,8 @@ def figure(rows: list[dict[str, Any]], path) -> None:
         ax.set_title(titles[m], fontsize=10)
         if m == "min_h_true":
             ax.axhline(0.0, color="black", linewidth=1.0)
-            ax.text(0.02, 0.02, "below 0: left the true safe set", transform=ax.transAxes, fontsize=8)
+            if min(r[m] for r in rows) < 0.0:
+                ax.text(0.02, 0.95, "below 0: left the true safe set", transform=ax.transAxes, fontsize=8, va="top")
     handles, labels = axes[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=len(names), frameon=False)
     fig.suptitle("What certifying costs: DOp-CBF's gain presets and the robust layer (the paper's controller)")
