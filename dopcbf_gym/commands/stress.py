@@ -71,7 +71,8 @@ def run(args: argparse.Namespace) -> int:
         atomic_write_text(out / "report.md", md)
         atomic_write_csv(out / "cells.csv", rows)
     if args.docs:
-        replace_between_markers(args.docs, DOCS_START, DOCS_END, md.split("\n", 2)[2])
+        body = md.split("\n", 2)[2].replace("\n## ", "\n### ")  # under the page's own "## Stress suite"
+        replace_between_markers(args.docs, DOCS_START, DOCS_END, body)
     print(md)
     print(f"wrote report.md, cells.csv to {out}/", file=sys.stderr)
     return 0
