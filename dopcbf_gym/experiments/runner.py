@@ -22,7 +22,7 @@ import numpy as np
 from dopcbf_gym import _validate as V
 from dopcbf_gym.agents.nominal import CLFParams, NominalController
 from dopcbf_gym.barriers import ACCBarrier, CBFGains
-from dopcbf_gym.envelope import EnvelopeWarning
+from dopcbf_gym.envelope import DesignEnvelope, EnvelopeWarning
 from dopcbf_gym.envs.graded_acc import GradedACCEnv
 from dopcbf_gym.metrics import summarize
 from dopcbf_gym.model import ACCModel, VehicleParams
@@ -165,10 +165,16 @@ def build(cfg: ExperimentConfig, road: RoadProfile | None = None, gains: CBFGain
     )
     if gains is None:
         gains = effective_gains(cfg.gains, cfg.preset, road, cfg.v_max, cfg.params.g)
+    # the certified presets certify the road they run on: the filter's envelope is that road's
+    envelope = (
+        None
+        if cfg.preset == "paper"
+        else DesignEnvelope.for_model(cfg.params, kappa_max=road.max_grade_rate, v_max=cfg.v_max)
+    )
     with warnings.catch_warnings():
         if cfg.preset == "paper":  # the paper's omega = 0 is chosen on purpose here: no EnvelopeWarning
             warnings.simplefilter("ignore", EnvelopeWarning)
-        filt = SafetyFilter(env, layer=cfg.layer, gains=gains, solver=cfg.solver, timing=cfg.timing)
+        filt = SafetyFilter(env, layer=cfg.layer, gains=gains, solver=cfg.solver, timing=cfg.timing, envelope=envelope)
     nominal = NominalController.behind(filt, cfg.clf)
     return env, filt, nominal, road, gains
 
