@@ -8,7 +8,7 @@ import argparse
 import math
 
 # output locations: checked before the work, removed when the command fails
-from dopcbf_gym.experiments.io import prepare_out, prepare_out_file, removed_on_error
+from dopcbf_gym.io import prepare_out, prepare_out_file, removed_on_error
 
 
 def int_at_least(minimum: int):

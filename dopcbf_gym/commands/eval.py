@@ -45,7 +45,7 @@ def _run(args: argparse.Namespace) -> int:
     from dopcbf_gym import metrics
     from dopcbf_gym.agents import rl
     from dopcbf_gym.evaluation import evaluate_batched
-    from dopcbf_gym.experiments.io import atomic_write_json
+    from dopcbf_gym.io import atomic_write_json
     from dopcbf_gym.rl_benchmark.spec import FILTER_GAINS
 
     path = Path(args.run_dir)

@@ -24,8 +24,8 @@ import numpy as np
 from dopcbf_gym import _validate as V
 from dopcbf_gym.barriers import BARRIER_KINDS, CBFGains
 from dopcbf_gym.experiments.batch import simulate_batch
-from dopcbf_gym.experiments.io import atomic_write_json, jsonable
 from dopcbf_gym.experiments.runner import PRESETS, ExperimentConfig, effective_gains
+from dopcbf_gym.io import atomic_write_json, jsonable
 from dopcbf_gym.metrics import summarize
 from dopcbf_gym.roads import KnotRoad, random_road
 from dopcbf_gym.sweep.executor import map_jobs

@@ -105,7 +105,7 @@ def read_logs(policies_dir: Path, seeds: Sequence[int], variants: Sequence[Varia
 def run_benchmark(cfg: BenchmarkConfig, log: Callable[[str], None] = print, progress: bool = True) -> dict[str, Any]:
     """Train (optionally), evaluate, aggregate and write every output; returns the JSON payload."""
     from dopcbf_gym.agents import rl
-    from dopcbf_gym.experiments.io import atomic_write_csv, atomic_write_json, atomic_write_text, prepare_out
+    from dopcbf_gym.io import atomic_write_csv, atomic_write_json, atomic_write_text, prepare_out
     from dopcbf_gym.rl_benchmark import plots, report
     from dopcbf_gym.rl_benchmark.run import evaluate_all, missing_runs, train_all
 
@@ -216,7 +216,7 @@ def _split_docs(path: Path) -> tuple[str, str]:
 
 def update_docs(path: Path, table_md: str) -> None:
     """Replace the text between the benchmark markers of a Markdown file with the generated table."""
-    from dopcbf_gym.experiments.io import atomic_write_text
+    from dopcbf_gym.io import atomic_write_text
 
     head, tail = _split_docs(path)
     atomic_write_text(path, head + DOCS_START + "\n" + table_md.strip() + "\n" + DOCS_END + tail)

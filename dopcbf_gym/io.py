@@ -1,0 +1,206 @@
+"""The project's one I/O layer: atomic files (temp file + ``os.replace``), JSON-safe conversion, output
+locations checked up front. Every module that writes a result or a run file goes through here."""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import dataclasses
+import io
+import json
+import math
+import os
+import shutil
+import tempfile
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def jsonable(x: Any) -> Any:
+    """Plain-JSON version of ``x``: NaN/inf -> None, numpy -> Python, dataclasses -> dicts."""
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        return jsonable(dataclasses.asdict(x))
+    if isinstance(x, Mapping):
+        return {str(k): jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return jsonable(x.tolist())
+    if isinstance(x, (bool, np.bool_)):
+        return bool(x)
+    if isinstance(x, (int, np.integer)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        x = float(x)
+        return x if math.isfinite(x) else None
+    return x
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
+    """Write ``text`` to ``path`` via a temporary file in the same directory and ``os.replace``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
+            fh.write(text)
+        os.chmod(tmp, 0o644)  # mkstemp makes 0600 files; results are meant to be shared
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def atomic_save(save: Callable[[str], Any], path: str | os.PathLike, suffix: str = "") -> Path:
+    """Write ``path`` through ``save(tmp)`` (e.g. an SB3 ``model.save``) and then ``os.replace``.
+
+    ``suffix``: the temporary name's ending, for savers that append one when it is missing
+    (SB3 appends ``.zip``).
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=suffix)
+    os.close(fd)
+    try:
+        save(tmp)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def atomic_save_figure(fig: Any, path: str | os.PathLike, dpi: int = 110) -> Path:
+    """Save a matplotlib figure as PNG via a temporary file in the same directory and ``os.replace``."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    try:
+        fig.savefig(tmp, dpi=dpi)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def check_markers(path: str | os.PathLike, start: str, end: str) -> Path:
+    """Check, before any work, that ``path`` exists and has the generated-section markers."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise OSError(f"cannot read {path}: {exc.strerror or exc}") from None
+    if start not in text or end not in text:
+        raise ValueError(f"{path} has no generated-section markers ({start!r} ... {end!r})")
+    return path
+
+
+def replace_between_markers(path: str | os.PathLike, start: str, end: str, body: str) -> Path:
+    """Replace the text between the lines ``start`` and ``end`` of a file with ``body`` (atomically)."""
+    path = check_markers(path, start, end)
+    head, rest = path.read_text().split(start, 1)
+    _, tail = rest.split(end, 1)
+    return atomic_write_text(path, head + start + "\n" + body.strip() + "\n" + end + tail)
+
+
+def atomic_write_json(path: str | os.PathLike, data: Any) -> Path:
+    return atomic_write_text(path, json.dumps(jsonable(data), indent=1, sort_keys=True, allow_nan=False) + "\n")
+
+
+def atomic_write_csv(path: str | os.PathLike, rows: Sequence[Mapping[str, Any]], columns: Sequence[str] | None = None):
+    """Rows of dicts -> CSV (``columns`` default: the union of the keys in first-seen order)."""
+    if columns is None:
+        columns = list(dict.fromkeys(k for r in rows for k in r))
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(columns), extrasaction="ignore", lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: _cell(r.get(k)) for k in columns})
+    return atomic_write_text(path, buf.getvalue())
+
+
+def _cell(v: Any) -> Any:
+    v = jsonable(v)
+    if v is None:
+        return "nan"
+    if isinstance(v, float):
+        return repr(v)
+    return v
+
+
+def atomic_write_timeseries_csv(path, runs, columns: Sequence[str]) -> Path:
+    """Long-format CSV of several runs' time series: ``run, <columns...>`` (floats with 10 digits)."""
+    buf = io.StringIO()
+    buf.write(",".join(["run", *columns]) + "\n")
+    for name, ts in runs:
+        mat = np.column_stack([np.asarray(ts[c], dtype=float) for c in columns])
+        body = io.StringIO()
+        np.savetxt(body, mat, fmt="%.10g", delimiter=",")
+        prefix = f"{name},"
+        buf.write("".join(prefix + line + "\n" for line in body.getvalue().splitlines()))
+    return atomic_write_text(path, buf.getvalue())
+
+
+def _first_missing(path: Path) -> Path | None:
+    """The top-most ancestor of ``path`` (or ``path`` itself) that does not exist yet."""
+    missing = None
+    for p in (path, *path.parents):
+        if p.exists():
+            break
+        missing = p
+    return missing
+
+
+def prepare_out(path: str | os.PathLike) -> Path:
+    """Create the output directory ``path`` if needed and check that a file can be written in it.
+
+    Raises an ``OSError`` naming the path (before any measurement, so nothing is lost at the write).
+    """
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise OSError(f"output directory {p} is not a directory")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OSError(f"cannot create output directory {p}: {exc.strerror or exc}") from None
+    try:
+        fd, probe = tempfile.mkstemp(dir=p, prefix=".dopcbf-write-test-")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise OSError(f"output directory {p} is not writable: {exc.strerror or exc}") from None
+    return p
+
+
+def prepare_out_file(path: str | os.PathLike) -> Path:
+    """:func:`prepare_out` for the directory of the output file ``path``; ``path`` must not be a directory."""
+    p = Path(path)
+    if p.is_dir():
+        raise OSError(f"output file {p} is a directory")
+    prepare_out(p.parent if str(p.parent) else Path("."))
+    return p
+
+
+@contextlib.contextmanager
+def removed_on_error(*paths: str | os.PathLike | None) -> Iterator[None]:
+    """Remove what a failing command created: those of ``paths`` (and their new parents) that did not exist.
+
+    Only on an error: an interrupted (Ctrl-C) command keeps its partial, resumable state, and a
+    directory that existed before the command is never removed.
+    """
+    created = [m for p in paths if p is not None and (m := _first_missing(Path(p).absolute())) is not None]
+    try:
+        yield
+    except Exception:
+        for p in created:
+            if p.is_dir():
+                shutil.rmtree(p, ignore_errors=True)
+            elif p.exists():
+                p.unlink()
+        raise
