@@ -33,7 +33,7 @@ def main(argv=None) -> int:
         for rep in range(args.repeats):
             for f in args.filters:
                 res = rl.train(
-                    filter=f, seed=0, timesteps=args.timesteps, run_dir=Path(tmp) / f"{f}_{rep}",
+                    layer=f, seed=0, timesteps=args.timesteps, run_dir=Path(tmp) / f"{f}_{rep}",
                     engine=args.engine, progress_bar=False, tensorboard=False, checkpoint_freq=10**9,
                 )  # fmt: skip
                 fps[f].append(res.steps_per_s)

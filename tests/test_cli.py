@@ -96,7 +96,7 @@ def test_unwritable_outputs_fail_before_the_work(tmp_path, capsys, monkeypatch, 
 
 
 def test_a_failed_command_removes_what_it_created_and_only_that(tmp_path):
-    argv = ["train", "--filter", "none", "--timesteps", "512", "--hp", "n_steps=-4", "--no-progress"]
+    argv = ["train", "--layer", "none", "--timesteps", "512", "--hp", "n_steps=-4", "--no-progress"]
     new = tmp_path / "new" / "run"
     assert main([*argv, "--run-dir", str(new)]) == 2
     assert not (tmp_path / "new").exists()

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -42,7 +44,7 @@ def _rows(path):
 # ---------------------------------------------------------------------------------------
 def test_tiny_training_writes_model_logs_checkpoint_and_resume_continues(tmp_path):
     run = tmp_path / "run"
-    kw = {"filter": "dopcbf", "seed": 1, "n_envs": 2, "run_dir": run, "overrides": TINY, "progress_bar": False}
+    kw = {"layer": "dopcbf", "seed": 1, "n_envs": 2, "run_dir": run, "overrides": TINY, "progress_bar": False}
     res = rl.train(timesteps=1024, checkpoint_freq=512, **kw)
     assert res.model.num_timesteps == 1024 and res.resumed_from is None
     for f in ("model.zip", "config.yaml", "versions.json", "training_log.csv", "obs_norm.json", "vecnormalize.pkl"):
@@ -61,7 +63,7 @@ def test_tiny_training_writes_model_logs_checkpoint_and_resume_continues(tmp_pat
     with pytest.raises(FileExistsError):
         rl.train(timesteps=1024, **kw)
     with pytest.raises(ValueError, match="differs"):
-        rl.train(timesteps=2048, resume=True, **{**kw, "filter": "none"})
+        rl.train(timesteps=2048, resume=True, **{**kw, "layer": "none"})
 
     res2 = rl.train(timesteps=2048, checkpoint_freq=512, resume=True, **kw)
     assert res2.resumed_from == 1024 and res2.model.num_timesteps == 2048
@@ -81,17 +83,17 @@ def test_train_cli_and_script_share_the_command(tmp_path):
     from dopcbf_gym.cli import main
 
     run = tmp_path / "cli"
-    argv = ["train", "--filter", "none", "--timesteps", "512", "--n-envs", "2", "--run-dir", str(run)]
+    argv = ["train", "--layer", "none", "--timesteps", "512", "--n-envs", "2", "--run-dir", str(run)]
     argv += ["--hp", "n_steps=256", "--hp", "batch_size=128", "--hp", "n_epochs=1", "--no-progress"]
     assert main(argv) == 0
     assert (run / "model.zip").exists()
     cfg = (run / "config.yaml").read_text()
-    assert "filter: none" in cfg and "n_epochs: 1" in cfg
+    assert "layer: none" in cfg and "n_epochs: 1" in cfg
 
 
 def test_train_config_validation(tmp_path):
-    with pytest.raises(ValueError, match="filter"):
-        rl.resolve_config(filter="dopcbff")
+    with pytest.raises(ValueError, match="layer"):
+        rl.resolve_config(layer="dopcbff")
     with pytest.raises(ValueError, match="seed"):
         rl.resolve_config(seed=rl.MAX_TRAIN_SEED + 1)
     with pytest.raises(ValueError, match="engine"):
@@ -102,6 +104,25 @@ def test_train_config_validation(tmp_path):
         rl.load_hyperparams(path=bad)
     with pytest.raises(ValueError, match="no hyperparameters"):
         rl.load_hyperparams("CartPole-v1")
+    cfg = rl.TrainConfig.resolve(layer="cbf", overrides={"n_steps": 64})
+    assert cfg.hyperparams["n_steps"] == 64 and cfg.layer == "cbf"
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.layer = "none"  # type: ignore[misc]
+    with pytest.raises(ValueError, match="n_stepz"):  # a config built directly is checked as well
+        rl.TrainConfig(hyperparams={"n_stepz": 3})
+    with pytest.raises(TypeError, match="in the config"):  # a config and loose values: ambiguous
+        rl.train(cfg, tmp_path / "x", seed=3)
+    # filter= is the deprecated spelling of layer=: it works and warns once per process
+    import dopcbf_gym.layers as layers
+
+    layers._warned.discard("resolve_config:filter")
+    with pytest.warns(DeprecationWarning, match="layer="):
+        assert rl.resolve_config(filter="robust").layer == "robust"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert rl.resolve_config(filter="cbf").layer == "cbf"
+    old = {k: v for k, v in cfg.to_dict().items() if k != "layer"} | {"filter": "docbf"}
+    assert rl.TrainConfig.from_dict(old).layer == "docbf"  # a config.yaml of an older run
     # training and evaluation seeds never meet
     top = rl.TRAIN_SEED_STRIDE * rl.MAX_TRAIN_SEED + 64
     assert top < rl.heldout_roads(1)[0]
@@ -140,7 +161,7 @@ def test_make_env_filter_inside_monitor_sees_the_shaped_reward():
     assert ch0 > 0 and ch0 == pytest.approx(ch1)  # full throttle is cut back by the filter
     assert ep1 == pytest.approx(sum1, abs=1e-4) and ep0 == pytest.approx(sum0, abs=1e-4)
     assert sum1 == pytest.approx(sum0 - 0.5 * ch0, rel=1e-9)
-    with pytest.raises(ValueError, match="filter"):
+    with pytest.raises(ValueError, match="layer"):
         rl.make_env("shield")
 
 
@@ -285,14 +306,14 @@ def test_light_imports_do_not_pull_in_torch():
 
     p = argparse.ArgumentParser()
     train.configure(p)
-    assert p.parse_args(["--filter", "robust"]).filter == "robust"
-    assert set(rl.FILTERS) == set(p._option_string_actions["--filter"].choices)
+    assert p.parse_args(["--layer", "robust"]).layer == "robust"
+    assert set(rl.FILTERS) == set(p._option_string_actions["--layer"].choices)
 
 
 def test_ctrl_c_saves_a_checkpoint_and_resume_continues_from_it(tmp_path, monkeypatch):
     run = tmp_path / "run"
     calls = {"n": 0}
-    original = rl.CheckpointAndProgressCallback._on_step
+    original = rl.RolloutCheckpointCallback._on_step
 
     def interrupt_later(self):
         calls["n"] += 1
@@ -300,23 +321,23 @@ def test_ctrl_c_saves_a_checkpoint_and_resume_continues_from_it(tmp_path, monkey
             raise KeyboardInterrupt
         return original(self)
 
-    monkeypatch.setattr(rl.CheckpointAndProgressCallback, "_on_step", interrupt_later)
-    kw = dict(filter="dopcbf", seed=0, timesteps=1024, n_envs=1, engine="scalar", checkpoint_freq=100_000,
+    monkeypatch.setattr(rl.RolloutCheckpointCallback, "_on_step", interrupt_later)
+    kw = dict(layer="dopcbf", seed=0, timesteps=1024, n_envs=1, engine="scalar", checkpoint_freq=100_000,
               overrides=TINY, progress_bar=False, tensorboard=False)  # fmt: skip
     with pytest.raises(rl.TrainingInterrupted, match="--resume") as info:
         rl.train(run_dir=run, **kw)
     assert info.value.steps == 300 and rl.latest_checkpoint(run)[1] == 300
-    monkeypatch.setattr(rl.CheckpointAndProgressCallback, "_on_step", original)
+    monkeypatch.setattr(rl.RolloutCheckpointCallback, "_on_step", original)
     res = rl.train(run_dir=run, resume=True, **kw)
     assert res.resumed_from == 300 and int(res.model.num_timesteps) >= 1024
 
 
 def test_a_misspelt_hyperparameter_fails_before_anything_is_written(tmp_path):
     with pytest.raises(ValueError, match="did you mean 'n_steps'"):
-        rl.train(filter="none", run_dir=tmp_path / "r", overrides={"n_stepz": 128}, progress_bar=False)
+        rl.train(layer="none", run_dir=tmp_path / "r", overrides={"n_stepz": 128}, progress_bar=False)
     assert not (tmp_path / "r").exists()
     with pytest.raises(ValueError, match="n_steps"):  # a bad value: PPO refuses it before config.yaml is written
-        rl.train(filter="none", run_dir=tmp_path / "r2", overrides={"n_steps": -3}, progress_bar=False)
+        rl.train(layer="none", run_dir=tmp_path / "r2", overrides={"n_steps": -3}, progress_bar=False)
     assert not (tmp_path / "r2").exists()
 
 
@@ -324,7 +345,7 @@ def test_progress_bar_total_is_the_rounded_step_count_and_the_rounding_is_stated
     # 2 envs x 256 steps per rollout: 600 steps are learnt as 1024
     assert rl.rounded_total(0, 600, 256, 2) == 1024 and rl.rounded_total(512, 512, 256, 2) == 1024
     assert rl.rounded_total(0, 20_000, 128, 64) == 24_576
-    res = rl.train(filter="none", timesteps=600, n_envs=2, run_dir=tmp_path / "r", overrides={**TINY, "n_epochs": 1},
+    res = rl.train(layer="none", timesteps=600, n_envs=2, run_dir=tmp_path / "r", overrides={**TINY, "n_epochs": 1},
                    tensorboard=False)  # fmt: skip
     err = capsys.readouterr().err
     assert res.model.num_timesteps == 1024

@@ -194,13 +194,15 @@ def test_shipped_policies_are_small_complete_and_record_their_settings():
             run = d / v.run_name(sd)
             for f in ("model.zip", "config.yaml", "training_log.csv", "obs_norm.json", "versions.json"):
                 assert (run / f).exists(), (run, f)
-            cfg = yaml.safe_load((run / "config.yaml").read_text())
-            assert cfg["filter"] == v.filter and cfg["intervention_penalty"] == v.intervention_penalty
+            cfg = rl.TrainConfig.from_dict(yaml.safe_load((run / "config.yaml").read_text())).to_dict()
+            assert (
+                cfg["layer"] == v.layer == rl.run_layer(run) and cfg["intervention_penalty"] == v.intervention_penalty
+            )
             assert cfg["algo"] == v.algo and cfg["cost_limit"] == v.cost_limit
             assert cfg["timesteps"] == hp["n_timesteps"] and cfg["n_envs"] == hp["n_envs"]
             special = ("n_timesteps", "n_envs", "engine", "checkpoint_freq", "env_kwargs")
             assert cfg["hyperparams"] == {k: val for k, val in hp.items() if k not in special}, run
-            if v.filter != "none":
+            if v.layer != "none":
                 assert cfg["gains"]["kappa_max"] == FILTER_GAINS.kappa_max
             log = rl.read_training_log(run / "training_log.csv")
             assert log["timesteps"][-1] >= hp["n_timesteps"]
@@ -209,7 +211,7 @@ def test_shipped_policies_are_small_complete_and_record_their_settings():
 
 
 def test_ppo_lagrangian_trains_through_the_rl_api_and_loads(tmp_path):
-    res = rl.train(filter="none", algo="ppo_lag", cost_limit=5.0, seed=0, timesteps=1024, n_envs=4,
+    res = rl.train(layer="none", algo="ppo_lag", cost_limit=5.0, seed=0, timesteps=1024, n_envs=4,
                    run_dir=tmp_path / "lag", progress_bar=False, tensorboard=False,
                    overrides={"n_steps": 256, "batch_size": 128, "n_epochs": 1})  # fmt: skip
     from dopcbf_gym.agents.ppo_lag import PPOLag

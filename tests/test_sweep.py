@@ -138,7 +138,7 @@ def test_train_eval_job_trains_evaluates_and_resumes(tmp_path):
     from dopcbf_gym.sweep.jobs import train_eval_job
 
     params = {
-        "filter": "dopcbf",
+        "layer": "dopcbf",
         "timesteps": 512,
         "n_envs": 1,
         "eval_roads": 1,

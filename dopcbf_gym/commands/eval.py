@@ -53,7 +53,7 @@ def _run(args: argparse.Namespace) -> int:
     policy = rl.load_policy(path)  # a clear FileNotFoundError for a wrong path
     cfg_file = run_dir / "config.yaml"
     trained = yaml.safe_load(cfg_file.read_text()) if cfg_file.exists() else {}
-    layer = trained.get("filter", "none") if args.layer == "trained" else args.layer
+    layer = rl.run_layer(run_dir) if args.layer == "trained" else args.layer
     gains = trained.get("gains") or FILTER_GAINS
     seeds = rl.heldout_roads(args.roads)
     out = {}

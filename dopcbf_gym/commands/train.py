@@ -23,13 +23,23 @@ def _kv(text: str):
     return k.strip(), yaml.safe_load(v)
 
 
+class _DeprecatedFilter(argparse.Action):
+    """``--filter``: the deprecated spelling of ``--layer`` (one line on stderr)."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print("dopcbf train: --filter is deprecated, use --layer", file=sys.stderr)
+        setattr(namespace, self.dest, values)
+
+
 def configure(parser: argparse.ArgumentParser) -> None:
     # light imports only: building the CLI parser must not import torch
-    from dopcbf_gym.wrappers.safety_filter import LAYERS
+    from dopcbf_gym.layers import LAYERS
 
-    FILTERS = tuple(sorted(LAYERS, key=("none", "cbf", "docbf", "dopcbf", "robust").index))
     ENGINES = ("scalar", "batched")
-    parser.add_argument("--filter", choices=FILTERS, default="dopcbf", help="safety filter during training")
+    parser.add_argument("--layer", choices=LAYERS, default="dopcbf", help="safety layer during training")
+    parser.add_argument(
+        "--filter", choices=LAYERS, dest="layer", action=_DeprecatedFilter, help=argparse.SUPPRESS
+    )  # the old spelling of --layer
     parser.add_argument("--seed", type=nonnegative_int, default=0, help="training seed (0..999)")
     parser.add_argument(
         "--timesteps", type=positive_int, default=None, help="env steps (default: the hyperparameter file's)"
@@ -87,7 +97,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="env steps between checkpoints (default: the hyperparameter file's, else 20000)",
     )
-    parser.add_argument("--run-dir", default=None, help="output directory (default: runs/ppo_<filter>_s<seed>)")
+    parser.add_argument("--run-dir", default=None, help="output directory (default: runs/ppo_<layer>_s<seed>)")
     parser.add_argument(
         "--resume", action="store_true", help="continue the run in --run-dir from its newest checkpoint"
     )
@@ -110,25 +120,11 @@ def run(args: argparse.Namespace) -> int:
         from dopcbf_gym.barriers import CBFGains
 
         gains = dataclasses.asdict(CBFGains.certified())
-    run_dir = Path(args.run_dir) if args.run_dir else Path("runs") / f"ppo_{args.filter}_s{args.seed}"
-    with removed_on_error(run_dir):  # a run that fails leaves no half-written directory (Ctrl-C keeps it)
-        prepare_out(run_dir)
-        return _train(args, rl, run_dir, env_kwargs, gains)
-
-
-def _train(args, rl, run_dir, env_kwargs, gains) -> int:
-    if args.resume:
-        ck = rl.latest_checkpoint(run_dir)
-        if ck is None:
-            print(f"dopcbf train: warning: {run_dir} has no checkpoint; training from 0 steps", file=sys.stderr)
-        else:
-            print(f"dopcbf train: resuming {run_dir} from {ck[1]} env steps", file=sys.stderr)
-    res = rl.train(
-        filter=args.filter,
+    cfg = rl.TrainConfig.resolve(
+        layer=args.layer,
         seed=args.seed,
         timesteps=args.timesteps,
         n_envs=args.n_envs,
-        run_dir=run_dir,
         engine=args.engine,
         intervention_penalty=args.intervention_penalty,
         hyperparams_file=args.hyperparams,
@@ -139,6 +135,23 @@ def _train(args, rl, run_dir, env_kwargs, gains) -> int:
         cost_limit=args.cost_limit,
         checkpoint_freq=args.checkpoint_freq,
         overrides=dict(args.hp),
+    )  # a bad configuration fails here, before the run directory is created
+    run_dir = Path(args.run_dir) if args.run_dir else rl.default_run_dir(cfg)
+    with removed_on_error(run_dir):  # a run that fails leaves no half-written directory (Ctrl-C keeps it)
+        prepare_out(run_dir)
+        return _train(args, rl, run_dir, cfg)
+
+
+def _train(args, rl, run_dir, cfg) -> int:
+    if args.resume:
+        ck = rl.latest_checkpoint(run_dir)
+        if ck is None:
+            print(f"dopcbf train: warning: {run_dir} has no checkpoint; training from 0 steps", file=sys.stderr)
+        else:
+            print(f"dopcbf train: resuming {run_dir} from {ck[1]} env steps", file=sys.stderr)
+    res = rl.train(
+        cfg,
+        run_dir,
         resume=args.resume,
         progress_bar=not args.no_progress,
         tensorboard=not args.no_tensorboard,

@@ -28,7 +28,7 @@ def heldout_seeds(n: int) -> list[int]:
 
 def train_jobs(runs_dir: Path, seeds: Sequence[int], timesteps: int | None, variants=VARIANTS) -> list[dict[str, Any]]:
     return [
-        {**v.train_kwargs(), "seed": sd, "run_dir": str(Path(runs_dir) / v.run_name(sd)), "timesteps": timesteps}
+        {"run_dir": str(Path(runs_dir) / v.run_name(sd)), "config": v.train_config(sd, timesteps)}
         for v in variants
         for sd in seeds
     ]

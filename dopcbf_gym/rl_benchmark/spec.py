@@ -34,7 +34,7 @@ class Variant:
 
     name: str
     label: str
-    filter: str
+    layer: str
     intervention_penalty: float = 0.0
     algo: str = "ppo"
     cost_limit: float | None = None
@@ -43,14 +43,20 @@ class Variant:
         return f"{self.name}_s{seed}"
 
     def train_kwargs(self) -> dict[str, Any]:
-        """Keyword arguments of :func:`dopcbf_gym.agents.rl.train` for this variant."""
-        kw: dict[str, Any] = {"filter": self.filter, "intervention_penalty": self.intervention_penalty}
-        if self.filter != "none":
+        """Keyword arguments of :meth:`dopcbf_gym.agents.config.TrainConfig.resolve` for this variant."""
+        kw: dict[str, Any] = {"layer": self.layer, "intervention_penalty": self.intervention_penalty}
+        if self.layer != "none":
             kw["gains"] = dataclasses.asdict(FILTER_GAINS)
         if self.algo != "ppo":
             kw["algo"] = self.algo
             kw["cost_limit"] = self.cost_limit
         return kw
+
+    def train_config(self, seed: int, timesteps: int | None = None) -> Any:
+        """The :class:`~dopcbf_gym.agents.config.TrainConfig` of this variant and seed (imports SB3)."""
+        from dopcbf_gym.agents.config import TrainConfig
+
+        return TrainConfig.resolve(seed=seed, timesteps=timesteps, **self.train_kwargs())
 
 
 VARIANTS = (

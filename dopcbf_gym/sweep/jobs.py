@@ -9,9 +9,11 @@ from typing import Any
 import numpy as np
 
 from dopcbf_gym import _validate as V
+from dopcbf_gym.agents.simple import SIMPLE_POLICIES, make_simple_policy
+from dopcbf_gym.layers import LAYERS, warn_deprecated
 
 _ROLLOUT_KEYS = {"layer", "policy", "roads", "road_seed", "seed", "env", "gains", "solver", "warmup_s"}
-POLICIES = ("random", "full_throttle", "zero")
+POLICIES = SIMPLE_POLICIES
 
 
 def _hint(value: Any, options) -> str:
@@ -50,7 +52,6 @@ def _check_common(params: dict[str, Any]) -> None:
 def check_rollout(params: dict[str, Any]) -> None:
     """Raise a ``ValueError``/``TypeError`` naming the first bad parameter of a ``rollout`` job."""
     from dopcbf_gym.qp import SOLVERS
-    from dopcbf_gym.wrappers.safety_filter import LAYERS
 
     _check_keys("rollout", params, _ROLLOUT_KEYS)
     _check_choice("layer", params.get("layer", "dopcbf"), LAYERS)
@@ -64,7 +65,6 @@ def check_rollout(params: dict[str, Any]) -> None:
 def check_study(params: dict[str, Any]) -> None:
     """Raise naming the first bad parameter of a ``study`` job."""
     from dopcbf_gym.experiments.runner import PRESETS
-    from dopcbf_gym.wrappers.safety_filter import LAYERS
 
     _check_keys("study", params, _STUDY_KEYS)
     layers = params.get("layers", ("docbf", "dopcbf"))
@@ -83,11 +83,11 @@ def check_study(params: dict[str, Any]) -> None:
 def check_train_eval(params: dict[str, Any]) -> None:
     """Raise naming the first bad parameter of a ``train_eval`` job (hyperparameter keys included)."""
     from dopcbf_gym.agents import rl
-    from dopcbf_gym.wrappers.safety_filter import LAYERS
 
     _check_keys("train_eval", params, _TRAIN_EVAL_KEYS)
-    _check_choice("filter", params.get("filter", "dopcbf"), LAYERS)
-    _check_choice("deploy_filter", params.get("deploy_filter", params.get("filter", "dopcbf")), LAYERS)
+    train_layer, deploy_layer = _train_eval_layers(params)
+    _check_choice("layer", train_layer, LAYERS)
+    _check_choice("deploy_layer", deploy_layer, LAYERS)
     _check_choice("engine", params.get("engine", "scalar"), rl.ENGINES)
     for key in ("timesteps", "n_envs"):
         if params.get(key) is not None:
@@ -105,17 +105,17 @@ def check_train_eval(params: dict[str, Any]) -> None:
 CHECKS = {"rollout": check_rollout, "study": check_study, "train_eval": check_train_eval}
 
 
-class _SeededPolicy:
-    """A simple built-in agent (``random``: uniform actions; ``full_throttle``; ``zero``)."""
-
-    def __init__(self, name: str, seed: int) -> None:
-        self.name = V.choice("policy", name, POLICIES)
-        self.rng = np.random.default_rng(seed)
-
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        if self.name == "random":
-            return self.rng.uniform(-1.0, 1.0, 1).astype(np.float32)
-        return np.full(1, 1.0 if self.name == "full_throttle" else 0.0, dtype=np.float32)
+def _train_eval_layers(params: dict[str, Any]) -> tuple[str, str]:
+    """The training and deployment layers of a ``train_eval`` job (``filter``/``deploy_filter``: old keys)."""
+    p = dict(params)
+    for old, new in (("filter", "layer"), ("deploy_filter", "deploy_layer")):
+        if old in p:
+            if new in p:
+                raise ValueError(f"train_eval: give {new!r} only ({old!r} is its deprecated spelling)")
+            warn_deprecated(f"sweep:{old}", f"train_eval job parameter {old!r} is deprecated, use {new!r}")
+            p[new] = p.pop(old)
+    train_layer = p.get("layer", "dopcbf")
+    return train_layer, p.get("deploy_layer", train_layer)
 
 
 def rollout_job(params: dict[str, Any], job_dir: Path) -> dict[str, Any]:
@@ -135,7 +135,7 @@ def rollout_job(params: dict[str, Any], job_dir: Path) -> dict[str, Any]:
         gains=params.get("gains"),
         solver=params.get("solver", "closed_form"),
     )
-    policy = _SeededPolicy(params.get("policy", "random"), seed)
+    policy = make_simple_policy(params.get("policy", "random"), seed)
     warmup = float(params.get("warmup_s", 5.0))
     summaries = [summarize(rollout(env, policy, seed=road_seed + i), warmup_s=warmup) for i in range(roads)]
     return aggregate(summaries)
@@ -197,7 +197,7 @@ def study_job(params: dict[str, Any], job_dir: Path) -> dict[str, Any]:
 
 
 _TRAIN_EVAL_KEYS = {
-    "filter", "deploy_filter", "seed", "timesteps", "n_envs", "engine", "intervention_penalty", "env",
+    "layer", "deploy_layer", "filter", "deploy_filter", "seed", "timesteps", "n_envs", "engine", "intervention_penalty", "env",
     "gains", "eval_roads", "overrides",
 }  # fmt: skip
 
@@ -205,7 +205,7 @@ _TRAIN_EVAL_KEYS = {
 def train_eval_job(params: dict[str, Any], job_dir: Path) -> dict[str, Any]:
     """Train PPO (``dopcbf_gym.agents.rl.train``) into ``job_dir/run``, then evaluate it.
 
-    ``filter``: the layer during training; ``deploy_filter`` (default: the same): the layer at
+    ``layer``: the layer during training; ``deploy_layer`` (default: the same): the layer at
     evaluation, on ``eval_roads`` held-out roads (seeds disjoint from training). A rerun of an
     interrupted job resumes its training from the last checkpoint. Returns the benchmark
     columns (:func:`dopcbf_gym.metrics.aggregate`) and the training-time safety counts.
@@ -213,28 +213,24 @@ def train_eval_job(params: dict[str, Any], job_dir: Path) -> dict[str, Any]:
     from dopcbf_gym.agents import rl
 
     _check_keys("train_eval", params, _TRAIN_EVAL_KEYS)
-    train_filter = params.get("filter", "dopcbf")
+    train_layer, deploy = _train_eval_layers(params)
     env_kwargs = dict(params.get("env", {}))
     run_dir = job_dir / "run"
+    cfg = rl.TrainConfig.resolve(
+        layer=train_layer,
+        seed=int(params.get("seed", 0)),
+        timesteps=params.get("timesteps"),
+        n_envs=params.get("n_envs"),
+        engine=params.get("engine", "scalar"),
+        intervention_penalty=float(params.get("intervention_penalty", 0.0)),
+        env_kwargs=env_kwargs,
+        gains=params.get("gains"),
+        overrides=params.get("overrides"),
+    )
     resume = rl.latest_checkpoint(run_dir) is not None and not rl.run_complete(run_dir)
     if not rl.run_complete(run_dir, params.get("timesteps")):
-        rl.train(
-            filter=train_filter,
-            seed=int(params.get("seed", 0)),
-            timesteps=params.get("timesteps"),
-            n_envs=params.get("n_envs"),
-            run_dir=run_dir,
-            engine=params.get("engine", "scalar"),
-            intervention_penalty=float(params.get("intervention_penalty", 0.0)),
-            env_kwargs=env_kwargs,
-            gains=params.get("gains"),
-            overrides=params.get("overrides"),
-            resume=resume,
-            progress_bar=False,
-            tensorboard=False,
-        )
+        rl.train(cfg, run_dir, resume=resume, progress_bar=False, tensorboard=False)
     policy = rl.load_policy(run_dir)
-    deploy = params.get("deploy_filter", train_filter)
     report = rl.evaluate(
         policy,
         lambda: rl.make_env(deploy, gains=params.get("gains"), **env_kwargs),

@@ -1,0 +1,192 @@
+"""Training configuration: the hyperparameter file, the algorithm classes and :class:`TrainConfig`.
+
+A :class:`TrainConfig` is the whole, resolved description of one training run (it is written
+to the run's ``config.yaml``). Build one with :meth:`TrainConfig.resolve` (the hyperparameter
+file merged with the arguments), or directly when every value is known.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import inspect
+import os
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from dopcbf_gym import _validate as V
+from dopcbf_gym.agents.envs_factory import ENGINES, ENV_ID, MAX_TRAIN_SEED
+from dopcbf_gym.layers import LAYERS
+
+ALGOS = ("ppo", "ppo_lag")  # PPO, and PPO-Lagrangian (constrained RL, dopcbf_gym.agents.ppo_lag)
+# keys of the hyperparameter file that are not PPO arguments
+SPECIAL_KEYS = (
+    "n_timesteps", "n_envs", "engine", "policy", "normalize", "normalize_kwargs", "env_kwargs", "checkpoint_freq",
+)  # fmt: skip
+
+
+def default_hyperparams_path() -> Path:
+    return Path(str(resources.files("dopcbf_gym") / "hyperparams" / "ppo.yml"))
+
+
+def algo_class(algo: str) -> Any:
+    """The SB3 algorithm class of ``algo`` (:data:`ALGOS`)."""
+    V.choice("algo", algo, ALGOS)
+    if algo == "ppo_lag":
+        from dopcbf_gym.agents.ppo_lag import PPOLag
+
+        return PPOLag
+    from stable_baselines3 import PPO
+
+    return PPO
+
+
+def load_hyperparams(env_id: str = ENV_ID, path: str | os.PathLike | None = None) -> dict[str, Any]:
+    """The hyperparameters of ``env_id`` from a YAML file keyed by env id (rl-baselines3-zoo style)."""
+    import yaml
+
+    p = Path(path) if path is not None else default_hyperparams_path()
+    with open(p) as fh:
+        table = yaml.safe_load(fh) or {}
+    if env_id not in table:
+        raise ValueError(f"no hyperparameters for env id {env_id!r} in {p}; ids there: {sorted(table)}")
+    hp = dict(table[env_id])
+    check_hyperparam_keys(hp, "ppo", f" for {env_id!r} in {p}")
+    return hp
+
+
+def check_hyperparam_keys(keys: Iterable[str], algo: str = "ppo", where: str = "") -> None:
+    """Raise ``ValueError`` naming every key that is neither an argument of ``algo`` nor a special key."""
+    params = set(inspect.signature(algo_class(algo).__init__).parameters)
+    valid = (params - {"self", "env", "policy"}) | set(SPECIAL_KEYS)
+    unknown = sorted(set(keys) - valid)
+    if unknown:
+        hints = []
+        for k in unknown:
+            close = difflib.get_close_matches(k, sorted(valid), n=1)
+            hints.append(f"{k!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
+        raise ValueError(f"unknown hyperparameter(s) {', '.join(hints)}{where}")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """The resolved configuration of one training run (written to ``config.yaml``).
+
+    ``layer``: the safety layer during training (:data:`~dopcbf_gym.layers.LAYERS`);
+    ``hyperparams``: the algorithm's keyword arguments plus ``policy``/``normalize``/
+    ``normalize_kwargs``; ``env_kwargs``: :class:`~dopcbf_gym.envs.graded_acc.GradedACCEnv`
+    arguments; ``gains``: :class:`~dopcbf_gym.barriers.CBFGains` fields (None: the defaults).
+    """
+
+    layer: str = "dopcbf"
+    seed: int = 0
+    timesteps: int = 100_000
+    algo: str = "ppo"
+    cost_limit: float | None = None
+    n_envs: int = 4
+    engine: str = "scalar"
+    intervention_penalty: float = 0.0
+    checkpoint_freq: int = 20_000
+    env_id: str = ENV_ID
+    hyperparams_file: str = ""
+    hyperparams: dict[str, Any] = field(default_factory=dict)
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    gains: dict[str, Any] | None = None
+
+    def __post_init__(self) -> None:
+        V.choice("layer", self.layer, LAYERS)
+        V.choice("engine", self.engine, ENGINES)
+        V.choice("algo", self.algo, ALGOS)
+        if self.algo == "ppo_lag":
+            if self.cost_limit is None:
+                raise ValueError("algo='ppo_lag' needs a cost_limit (episode cost, >= 0)")
+            object.__setattr__(self, "cost_limit", V.nonnegative("cost_limit", self.cost_limit))
+        elif self.cost_limit is not None:
+            raise ValueError(f"cost_limit is only for algo='ppo_lag', got algo={self.algo!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or not 0 <= self.seed <= MAX_TRAIN_SEED:
+            raise ValueError(f"seed must be an int in [0, {MAX_TRAIN_SEED}], got {self.seed!r}")
+        V.positive_int("timesteps", self.timesteps)
+        V.positive_int("n_envs", self.n_envs)
+        V.nonnegative("intervention_penalty", self.intervention_penalty)
+        V.positive_int("checkpoint_freq", self.checkpoint_freq)
+        check_hyperparam_keys(self.hyperparams, self.algo, " in hyperparams")
+
+    @classmethod
+    def resolve(
+        cls,
+        layer: str = "dopcbf",
+        seed: int = 0,
+        timesteps: int | None = None,
+        n_envs: int | None = None,
+        engine: str | None = None,
+        intervention_penalty: float = 0.0,
+        hyperparams_file: str | os.PathLike | None = None,
+        env_id: str = ENV_ID,
+        env_kwargs: Mapping[str, Any] | None = None,
+        gains: Mapping[str, Any] | None = None,
+        checkpoint_freq: int | None = None,
+        overrides: Mapping[str, Any] | None = None,
+        algo: str = "ppo",
+        cost_limit: float | None = None,
+    ) -> TrainConfig:
+        """Merge the hyperparameter file, the arguments and ``overrides`` (PPO keys); None: the file's value."""
+        path = Path(hyperparams_file) if hyperparams_file is not None else default_hyperparams_path()
+        hp = load_hyperparams(env_id, path)
+        extra = dict(overrides or {})
+        check_hyperparam_keys(extra, algo)
+        hp.update(extra)
+        n_timesteps = int(hp.pop("n_timesteps", 100_000))
+        hp_n_envs = int(hp.pop("n_envs", 4))
+        hp_engine = hp.pop("engine", "scalar")
+        ck = int(hp.pop("checkpoint_freq", 20_000))
+        ekw = dict(hp.pop("env_kwargs", None) or {})
+        ekw.update(dict(env_kwargs or {}))
+        return cls(
+            layer=layer,
+            seed=seed,
+            algo=algo,
+            cost_limit=None if cost_limit is None else float(cost_limit),
+            timesteps=int(timesteps) if timesteps is not None else n_timesteps,
+            n_envs=int(n_envs) if n_envs is not None else hp_n_envs,
+            engine=engine if engine is not None else hp_engine,
+            intervention_penalty=float(intervention_penalty),
+            checkpoint_freq=int(checkpoint_freq) if checkpoint_freq is not None else ck,
+            env_id=env_id,
+            hyperparams_file=str(path),
+            hyperparams=hp,
+            env_kwargs=ekw,
+            gains=dict(gains) if gains is not None else None,
+        )
+
+    def replace(self, **changes: Any) -> TrainConfig:
+        """A copy with ``changes`` (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> TrainConfig:
+        """From a ``config.yaml`` mapping (older runs spelt ``layer`` as ``filter``)."""
+        d = dict(data)
+        if "filter" in d and "layer" not in d:
+            d["layer"] = d.pop("filter")
+        return V.from_mapping(cls, d, "config")
+
+
+def resolve_config(*args: Any, filter: str | None = None, **kwargs: Any) -> TrainConfig:
+    """:meth:`TrainConfig.resolve` (``filter=``: the deprecated spelling of ``layer=``)."""
+    from dopcbf_gym.layers import layer_argument
+
+    if filter is not None:
+        kwargs["layer"] = layer_argument(kwargs.pop("layer", None), filter, "resolve_config")
+    return TrainConfig.resolve(*args, **kwargs)
+
+
+__all__ = [
+    "ALGOS", "SPECIAL_KEYS", "TrainConfig", "algo_class", "check_hyperparam_keys", "default_hyperparams_path",
+    "load_hyperparams", "resolve_config",
+]  # fmt: skip
