@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import dataclasses
+import hashlib
 import io
 import json
 import math
@@ -37,6 +38,37 @@ def jsonable(x: Any) -> Any:
         x = float(x)
         return x if math.isfinite(x) else None
     return x
+
+
+def fingerprint(data: Any, length: int = 12) -> str:
+    """A short, stable hash of ``data`` (its :func:`jsonable` form as sorted JSON): the key of a resume cache.
+
+    Cached results carry the fingerprint of the configuration that made them; a changed
+    configuration gets a new fingerprint, so stale results are never reused.
+    """
+    blob = json.dumps(jsonable(data), sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:length]
+
+
+def append_jsonl(fh: Any, record: Mapping[str, Any]) -> None:
+    """Append one JSON line (``jsonable``) to an open file and flush: a resumable log of finished work."""
+    fh.write(json.dumps(jsonable(record)) + "\n")
+    fh.flush()
+
+
+def read_jsonl(path: str | os.PathLike) -> list[dict[str, Any]]:
+    """The records of a JSON-lines file (none if it does not exist); a line cut by an interruption is skipped."""
+    p = Path(path)
+    if not p.exists():
+        return []
+    out = []
+    with open(p, encoding="utf-8") as fh:
+        for line in fh:
+            try:
+                out.append(json.loads(line))
+            except json.JSONDecodeError:
+                continue
+    return out
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:

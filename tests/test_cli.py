@@ -71,7 +71,7 @@ def test_missing_policies_leave_no_out_directory(tmp_path):
             "dopcbf_gym.benchmarks.run_benchmarks",
         ),
         (["reproduce", "--quick", "--out", "{bad}"], "dopcbf_gym.experiments.reproduce.reproduce"),
-        (["highway", "--episodes", "1", "--out", "{bad}"], "dopcbf_gym.commands.highway.run_episode"),
+        (["highway", "--episodes", "1", "--out", "{bad}"], "dopcbf_gym.experiments.highway.run_episode"),
         (["train", "--run-dir", "{bad}"], "dopcbf_gym.agents.rl.train"),
         (
             ["eval", "dopcbf_gym/data/policies/ppo_none_s0", "--json", "{bad}/e.json"],

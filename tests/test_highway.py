@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 
 import dopcbf_gym  # noqa: F401 (registers the envs)
+from dopcbf_gym.agents.highway_driver import HighwayDriverPolicy
 from dopcbf_gym.barriers import CBFGains
 from dopcbf_gym.envelope import EnvelopeWarning
-from dopcbf_gym.envs.highway_graded import HighwayDriverPolicy, HighwayGradedEnv
+from dopcbf_gym.envs.highway_graded import HighwayGradedEnv
 from dopcbf_gym.interface import SafetyInterface
 from dopcbf_gym.metrics import aggregate, cut_in_violation_mask, summarize
 from dopcbf_gym.roads import ConstantGrade, KnotRoad
@@ -278,6 +279,8 @@ def test_highway_command_writes_tables_and_resumes(tmp_path):
     rows = {r["layer"]: r for r in data["rows"]}
     assert rows["none"]["episodes"] == rows["dopcbf"]["episodes"] == 2
     assert rows["dopcbf"]["collisions"] == 0 and rows["dopcbf"]["violation_episodes_pct"] == 0.0
+    # "none": the observer runs and reports, nothing is projected (full throttle is unsafe there)
+    assert rows["none"]["intervention_rate"] == 0.0 and rows["dopcbf"]["intervention_rate"] > 0.0
     assert set(data["timing"]) >= {"none_ms", "dopcbf_osqp_ms", "dopcbf_closed_form_ms"}
     assert (tmp_path / "highway.md").read_text().count("| single | full_throttle |") == 2
     lines = (tmp_path / "episodes.jsonl").read_text().splitlines()
@@ -288,6 +291,24 @@ def test_highway_command_writes_tables_and_resumes(tmp_path):
     assert_figure(tmp_path / "highway.png", (1000, 300))
     assert (tmp_path / "episodes.jsonl").read_text().splitlines() == lines
     assert json.loads((tmp_path / "highway.json").read_text())["rows"] == data["rows"]
+
+
+def test_highway_command_is_a_thin_parser_over_the_library_module():
+    from dopcbf_gym.commands import highway as cmd
+    from dopcbf_gym.experiments import highway as lib
+    from dopcbf_gym.layers import LAYERS
+
+    assert tuple(lib.SCENARIOS) == cmd.SCENARIOS and cmd.AGENTS == lib.AGENTS
+    assert cmd.LAYERS == lib.LAYERS and set(lib.LAYERS) == set(LAYERS)
+    with pytest.raises(ValueError, match="layers"):
+        lib.HighwayOptions(layers=("dop",))
+    with pytest.warns(DeprecationWarning, match="agents.highway_driver"):  # the old import path still works
+        import dopcbf_gym.layers as layers
+        from dopcbf_gym.envs import highway_graded
+
+        layers._warned.discard("highway_graded.HighwayDriverPolicy")
+
+        assert highway_graded.HighwayDriverPolicy is HighwayDriverPolicy
 
 
 def test_observer_lag_needs_the_omega_margin_on_fast_grade_changes():

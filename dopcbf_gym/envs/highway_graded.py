@@ -644,40 +644,15 @@ def _check_action(action, size: int) -> float:
     return min(max(float(flat[0]), -1.0), 1.0)
 
 
-DRIVER_KINDS = ("idm", "linear")
+def __getattr__(name: str):
+    # HighwayDriverPolicy and DRIVER_KINDS moved to dopcbf_gym.agents.highway_driver (an agent, not the env)
+    if name in ("HighwayDriverPolicy", "DRIVER_KINDS"):
+        import importlib
 
+        from dopcbf_gym.layers import warn_deprecated
 
-class HighwayDriverPolicy:
-    """highway-env's own longitudinal controller driving the ego: ``obs -> action``.
-
-    ``kind="idm"``: :meth:`highway_env.vehicle.behavior.IDMVehicle.acceleration` (the Intelligent
-    Driver Model with highway-env's default parameters: time gap 1.5 s, jam distance 10 m
-    centre to centre, comfort accelerations +3 / -5 m/s^2, desired speed the env's `v_ref`);
-    ``kind="linear"``: :class:`~highway_env.vehicle.behavior.LinearVehicle`'s linear controller.
-    Both see the measured leader (none if it is beyond the sensor range) and know nothing of
-    the grade. The command is clipped to ``[u_min, u_max]`` and mapped to an action by the
-    env's :meth:`~HighwayGradedEnv.accel_to_action`. Reads the env's state, so build it on the
-    env it drives (``env`` may be wrapped).
-    """
-
-    def __init__(self, env, kind: str = "idm") -> None:
-        from highway_env.vehicle.behavior import IDMVehicle, LinearVehicle
-
-        self.kind = V.choice("kind", kind, DRIVER_KINDS)
-        self.base = env.unwrapped
-        if not isinstance(self.base, HighwayGradedEnv):
-            raise TypeError(f"HighwayDriverPolicy drives a HighwayGradedEnv, got {type(self.base).__name__}")
-        cls = IDMVehicle if kind == "idm" else LinearVehicle
-        self.controller = cls(None, np.zeros(2), enable_lane_change=False)  # only its acceleration() is used
-
-    def accel(self) -> float:
-        """The controller's commanded acceleration [m/s^2] now."""
-        base = self.base
-        leader = base.leader if base.leader_present else None
-        u = float(self.controller.acceleration(ego_vehicle=base.vehicle, front_vehicle=leader))
-        p = base.acc_model.params
-        return min(max(u, float(p.u_min)), float(p.u_max))
-
-    def __call__(self, obs) -> np.ndarray:
-        del obs
-        return self.base.accel_to_action(self.accel()).astype(np.float32)
+        warn_deprecated(
+            f"highway_graded.{name}", f"dopcbf_gym.envs.highway_graded.{name} moved to dopcbf_gym.agents.highway_driver"
+        )
+        return getattr(importlib.import_module("dopcbf_gym.agents.highway_driver"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

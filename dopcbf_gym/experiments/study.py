@@ -11,7 +11,6 @@ ones; a chunk written under another configuration is recomputed.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 from collections.abc import Callable
@@ -25,7 +24,7 @@ from dopcbf_gym import _validate as V
 from dopcbf_gym.barriers import BARRIER_KINDS, CBFGains
 from dopcbf_gym.experiments.batch import simulate_batch
 from dopcbf_gym.experiments.runner import PRESETS, ExperimentConfig, effective_gains
-from dopcbf_gym.io import atomic_write_json, jsonable
+from dopcbf_gym.io import atomic_write_json, fingerprint, jsonable
 from dopcbf_gym.metrics import summarize
 from dopcbf_gym.roads import KnotRoad, random_road
 from dopcbf_gym.sweep.executor import map_jobs
@@ -110,7 +109,7 @@ class StudyConfig:
         d.pop("roads")
         d.pop("chunk_size")
         d["gains"] = asdict(gains)
-        return hashlib.sha256(json.dumps(jsonable(d), sort_keys=True).encode()).hexdigest()[:16]
+        return fingerprint(d, 16)
 
 
 def run_chunk(cfg: StudyConfig, lo: int, hi: int, gains: CBFGains) -> dict[str, Any]:
