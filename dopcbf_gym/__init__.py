@@ -52,7 +52,7 @@ def _register() -> None:
     if "dopcbf_gym/HighwayGraded-v0" not in registry:
         register(
             id="dopcbf_gym/HighwayGraded-v0",
-            entry_point="dopcbf_gym.envs.highway_graded:HighwayGradedEnv",
+            entry_point="dopcbf_gym.envs.highway:HighwayGradedEnv",
         )
 
 

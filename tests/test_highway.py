@@ -14,7 +14,7 @@ import dopcbf_gym  # noqa: F401 (registers the envs)
 from dopcbf_gym.agents.highway_driver import HighwayDriverPolicy
 from dopcbf_gym.barriers import CBFGains
 from dopcbf_gym.envelope import EnvelopeWarning
-from dopcbf_gym.envs.highway_graded import HighwayGradedEnv
+from dopcbf_gym.envs.highway import HighwayGradedEnv
 from dopcbf_gym.interface import SafetyInterface
 from dopcbf_gym.metrics import aggregate, cut_in_violation_mask, summarize
 from dopcbf_gym.roads import ConstantGrade, KnotRoad

@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 
 from dopcbf_gym import _validate as V
-from dopcbf_gym.envs.highway_graded import HighwayGradedEnv
+from dopcbf_gym.envs.highway import HighwayGradedEnv
 
 DRIVER_KINDS = ("idm", "linear")
 

@@ -76,7 +76,7 @@ def make_env(scenario: str, layer: str | None, duration: float, solver: str = "o
     ``layer="none"``: the filter's observer runs and reports, nothing is projected (the
     unfiltered rows); ``layer=None``: the bare env, no filter at all (the step-time baseline).
     """
-    from dopcbf_gym.envs.highway_graded import HighwayGradedEnv
+    from dopcbf_gym.envs.highway import HighwayGradedEnv
     from dopcbf_gym.wrappers import SafetyFilter
 
     env = HighwayGradedEnv(duration=duration, **SCENARIOS[scenario])
@@ -147,7 +147,7 @@ def step_times(
 # --- the run ---------------------------------------------------------------------------------
 def config_hash(opts: HighwayOptions) -> str:
     """The fingerprint of everything that determines one episode's result (the resume cache's key)."""
-    from dopcbf_gym.envs.highway_graded import HighwayGradedEnv
+    from dopcbf_gym.envs.highway import HighwayGradedEnv
 
     spec: dict[str, Any] = {
         "duration": opts.duration,
