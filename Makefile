@@ -6,7 +6,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint bench reproduce clean
+.PHONY: run test lint perf bench reproduce clean
 
 run: $(STAMP)
 	$(BIN)/dopcbf benchmark
@@ -17,8 +17,11 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check . && $(BIN)/ruff format --check .
 
-bench: $(STAMP)
-	$(BIN)/dopcbf bench
+perf: $(STAMP)
+	$(BIN)/dopcbf perf
+
+bench: perf  # deprecated name of perf (one release)
+	@echo "make bench: deprecated, use make perf" >&2
 
 reproduce: $(STAMP)
 	$(BIN)/dopcbf reproduce

@@ -16,10 +16,11 @@ COMMANDS = {
     "train": "dopcbf_gym.commands.train",  # PPO with or without the filter
     "eval": "dopcbf_gym.commands.eval",  # one trained run on held-out roads
     "reproduce": "dopcbf_gym.commands.reproduce",  # the paper's experiments
-    "bench": "dopcbf_gym.commands.bench",  # speed benchmarks
+    "perf": "dopcbf_gym.commands.perf",  # speed benchmarks (not the RL benchmark)
     "highway": "dopcbf_gym.commands.highway",  # the filter on highway-env traffic
     "sweep": "dopcbf_gym.commands.sweep",  # grids of jobs, locally or on Ray
     "stress": "dopcbf_gym.commands.stress",  # the filter against adversarial roads, agents and leaders
+    "bench": "dopcbf_gym.commands.bench",  # deprecated alias of perf (one release)
 }
 
 

@@ -8,7 +8,7 @@ import os
 import numpy as np
 import pytest
 
-from dopcbf_gym.benchmarks import format_table, paired_ratio, run_benchmarks, summary, write_json_atomic
+from dopcbf_gym.perf import format_table, paired_ratio, run_benchmarks, summary, write_json_atomic
 from dopcbf_gym.vector.study import batched_road_study, full_throttle
 
 
@@ -57,7 +57,7 @@ def test_study_dopcbf_keeps_full_throttle_safe_and_the_regular_cbf_does_not_know
 
 
 def test_study_function_is_loaded_by_name():
-    from dopcbf_gym.benchmarks import load_study
+    from dopcbf_gym.perf import load_study
 
     assert load_study("dopcbf_gym.vector.study:batched_road_study") is batched_road_study
     with pytest.raises(ValueError, match="module:function"):

@@ -65,10 +65,10 @@ def test_missing_policies_leave_no_out_directory(tmp_path):
 @pytest.mark.parametrize(
     "argv, work",
     [
-        (["bench", "--quick", "--out", "{bad}/bench.json"], "dopcbf_gym.benchmarks.run_benchmarks"),
+        (["perf", "--quick", "--out", "{bad}/perf.json"], "dopcbf_gym.perf.run_benchmarks"),
         (
-            ["bench", "--quick", "--table", "{bad}/t.md", "--out", "{tmp}/b.json"],
-            "dopcbf_gym.benchmarks.run_benchmarks",
+            ["perf", "--quick", "--table", "{bad}/t.md", "--out", "{tmp}/b.json"],
+            "dopcbf_gym.perf.run_benchmarks",
         ),
         (["reproduce", "--quick", "--out", "{bad}"], "dopcbf_gym.experiments.reproduce.reproduce"),
         (["highway", "--episodes", "1", "--out", "{bad}"], "dopcbf_gym.experiments.highway.run_episode"),
@@ -124,7 +124,7 @@ def test_every_command_help_shows_defaults_choices_and_its_docs_page():
 
     root = Path(__file__).resolve().parents[1]
     commands = _subparsers()
-    assert set(commands) == {"benchmark", "train", "eval", "reproduce", "bench", "highway", "sweep"}
+    assert set(commands) == {"benchmark", "train", "eval", "reproduce", "perf", "bench", "highway", "sweep", "stress"}
     for name, p in commands.items():
         text = p.format_help()
         page = re.search(r"docs: (\S+)\s*$", text)
@@ -146,7 +146,36 @@ def test_every_command_help_shows_defaults_choices_and_its_docs_page():
                 continue
             block = " ".join(formatter._format_action(action).split())  # this option's lines of the help
             assert block in options, what
+            if "default" in action.help.lower() and "%(default)" not in action.help:
+                assert "default:" in block, what  # the help states its default in words (e.g. "default: all")
+                continue
             shown = " ".join(map(str, d)) if isinstance(d, list) else str(d)
             if isinstance(d, tuple):  # a parsed string default (e.g. --sigmas): shown as typed
                 shown = ""
             assert f"default: {shown}" in block, f"{what}: default {d!r} not shown in {block!r}"
+
+
+def test_old_speed_benchmark_names_still_work_and_say_they_are_deprecated(tmp_path, capsys):
+    import importlib
+    import json
+    import sys
+
+    from dopcbf_gym.cli import main
+
+    res = {"scalar": {k: {"median": 1.0, "min": 1.0, "max": 1.0} for k in (
+        "env_raw_us", "env_make_us", "wrapper_overhead_osqp_us", "wrapper_overhead_closed_form_us", "wrapped_osqp_us")}}  # fmt: skip
+    src = tmp_path / "perf.json"
+    src.write_text(json.dumps(res))
+    assert main(["perf", "--from-json", str(src), "--table", str(tmp_path / "new.md")]) == 0
+    assert "deprecated" not in capsys.readouterr().err
+    assert main(["bench", "--from-json", str(src), "--table", str(tmp_path / "old.md")]) == 0
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "dopcbf bench: deprecated, use 'dopcbf perf'" in err
+    assert (tmp_path / "old.md").read_text() == (tmp_path / "new.md").read_text()
+    assert "(a) env step, raw [us]" in (tmp_path / "new.md").read_text()
+    sys.modules.pop("dopcbf_gym.benchmarks", None)
+    with pytest.warns(DeprecationWarning, match="dopcbf_gym.perf"):
+        old = importlib.import_module("dopcbf_gym.benchmarks")
+    from dopcbf_gym import perf
+
+    assert old.run_benchmarks is perf.run_benchmarks and old.format_table is perf.format_table

@@ -1,90 +1,20 @@
-"""``dopcbf bench``: speed benchmarks (scalar env, wrapper, batched engine, PPO, many-road study)."""
+"""``dopcbf bench``: deprecated alias of ``dopcbf perf`` (the speed benchmarks), for one release."""
 
 from __future__ import annotations
 
 import argparse
-import os
+import sys
 
-from dopcbf_gym.commands._args import positive_int, prepare_out_file, removed_on_error
+from dopcbf_gym.commands import perf
 
-HELP = "speed benchmarks: env step, wrapper overhead, batched engine, PPO throughput, 1000-road study"
-DOCS = "docs/vector-bench.md"
+HELP = "deprecated alias of 'dopcbf perf' (speed benchmarks)"
+DOCS = perf.DOCS
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    from dopcbf_gym.benchmarks import FIGURES
-
-    parser.add_argument(
-        "--figures",
-        nargs="+",
-        default=["scalar", "batched", "ppo", "study"],
-        choices=FIGURES,
-        help="which figures to measure (curves: the PPO learning curves, also --curves)",
-    )
-    parser.add_argument("--curves", action="store_true", help="also train PPO on both engines and save the curves")
-    parser.add_argument("--repeats", type=positive_int, default=5, help="repeats per figure (median, min, max)")
-    parser.add_argument("--quick", action="store_true", help="tiny sizes: a smoke run, not the figures")
-    parser.add_argument(
-        "--out",
-        default="results/bench/bench.json",
-        help="JSON output (written atomically); its directory gets the figures' files",
-    )
-    parser.add_argument("--table", default=None, help="also write the Markdown table here (default: not written)")
-    parser.add_argument(
-        "--study-fn",
-        default=None,
-        help="time this study function, module:function, for figure (e) (default: the built-in one)",
-    )
-    parser.add_argument("--study-kwargs", default="{}", help="JSON keyword arguments for --study-fn")
-    parser.add_argument(
-        "--from-json",
-        default=None,
-        help="measure nothing: print (and --table) the table of this JSON (default: measure)",
-    )
+    perf.configure(parser)
 
 
 def run(args: argparse.Namespace) -> int:
-    outputs = ([] if args.from_json else [args.out]) + ([args.table] if args.table else [])
-    with removed_on_error(*(os.path.dirname(os.path.abspath(p)) for p in outputs)):
-        for path in outputs:  # before measuring: an unwritable --out fails now, not after the work
-            prepare_out_file(path)
-        return _run(args)
-
-
-def _run(args: argparse.Namespace) -> int:
-    from dopcbf_gym.benchmarks import format_table, run_benchmarks, write_json_atomic
-
-    if args.from_json:
-        import json
-
-        with open(args.from_json) as fh:
-            res = json.load(fh)
-    else:
-        figures = list(dict.fromkeys(list(args.figures) + (["curves"] if args.curves else [])))
-        import json
-
-        from dopcbf_gym.benchmarks import load_study
-
-        study = load_study(args.study_fn) if args.study_fn else None
-        try:
-            study_kwargs = json.loads(args.study_kwargs)
-        except json.JSONDecodeError as exc:
-            raise SystemExit(f"--study-kwargs is not valid JSON: {exc}") from None
-        res = run_benchmarks(
-            figures,
-            repeats=args.repeats,
-            quick=args.quick,
-            out_dir=os.path.dirname(args.out) or ".",
-            study=study,
-            study_kwargs=study_kwargs,
-        )
-        write_json_atomic(args.out, res)
-        print(f"wrote {args.out}")
-    table = format_table(res)
-    print(table)
-    if args.table:
-        tmp = args.table + ".tmp"
-        with open(tmp, "w") as fh:
-            fh.write(table + "\n")
-        os.replace(tmp, args.table)
-    return 0
+    print("dopcbf bench: deprecated, use 'dopcbf perf' (same options)", file=sys.stderr)
+    return perf.run(args)

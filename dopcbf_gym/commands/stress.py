@@ -39,7 +39,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         )  # fmt: skip
     parser.add_argument(
         "--settings", nargs="+", choices=tuple(SETTINGS), default=list(SETTINGS), metavar="SETTING",
-        help="filter settings (default: all): " + "; ".join(SETTINGS),
+        help="filter settings (default: all): " + ", ".join(SETTINGS),
     )  # fmt: skip
     parser.add_argument("--seed", type=int, default=0, help="base seed (default: %(default)s)")
     parser.add_argument("--no-resume", action="store_true", help="recompute jobs already in --out")
