@@ -22,9 +22,10 @@ from typing import Any
 import numpy as np
 
 from dopcbf_gym import _validate as V
+from dopcbf_gym.agents.simple import FullThrottle  # re-exported: its home is agents.simple
+from dopcbf_gym.layers import LAYERS
 from dopcbf_gym.metrics import summarize
 from dopcbf_gym.rollout import FIELDS, Trajectory
-from dopcbf_gym.wrappers.safety_filter import LAYERS
 
 #: layers a batched evaluation can deploy (``"none"``: observer only, nothing projected)
 EVAL_LAYERS = LAYERS
@@ -61,17 +62,6 @@ class StackedPolicy:
                 for k, p in enumerate(self.policies)
             ]
         )
-
-
-class FullThrottle:
-    """The saturating agent: action +1 at every step (a trivial baseline)."""
-
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        obs = np.asarray(obs)
-        return np.ones((obs.shape[0], 1) if obs.ndim == 2 else (1,), dtype=np.float32)
-
-    def reset(self) -> None:
-        """Stateless."""
 
 
 def evaluate_batched(

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from dopcbf_gym.agents.config import TrainConfig, algo_class
-from dopcbf_gym.io import atomic_save, atomic_write_text
+from dopcbf_gym.io import atomic_save, atomic_write_json, atomic_write_text
 
 RUN_FILES = ("config.yaml", "versions.json", "model.zip", "training_log.csv", "obs_norm.json", "train_info.json")
 _CKPT = re.compile(r"model_(\d+)_steps\.zip")
@@ -89,7 +89,7 @@ def write_run_header(run_dir: Path, cfg: TrainConfig) -> None:
 
     run_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(run_dir / "config.yaml", yaml.safe_dump(cfg.to_dict(), sort_keys=False))
-    atomic_write_text(run_dir / "versions.json", json.dumps(package_versions(), indent=2) + "\n")
+    atomic_write_json(run_dir / "versions.json", package_versions())
 
 
 def write_final_model(run_dir: Path, model: Any, vecnorm: Any, info: dict[str, Any]) -> None:
@@ -97,8 +97,8 @@ def write_final_model(run_dir: Path, model: Any, vecnorm: Any, info: dict[str, A
     atomic_save(model.save, run_dir / "model.zip", ".zip")
     if vecnorm is not None:
         atomic_save(vecnorm.save, run_dir / "vecnormalize.pkl", ".pkl")
-        atomic_write_text(run_dir / "obs_norm.json", json.dumps(obs_norm_dict(vecnorm), indent=1) + "\n")
-    atomic_write_text(run_dir / "train_info.json", json.dumps(info, indent=2) + "\n")
+        atomic_write_json(run_dir / "obs_norm.json", obs_norm_dict(vecnorm))
+    atomic_write_json(run_dir / "train_info.json", info)
 
 
 def obs_norm_dict(vecnorm: Any) -> dict[str, Any]:

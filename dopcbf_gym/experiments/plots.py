@@ -5,8 +5,11 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+
+from dopcbf_gym.io import atomic_save_figure
 
 COLORS = {"cbf": "tab:orange", "docbf": "tab:red", "dopcbf": "tab:blue", "robust": "tab:gray"}
 LABELS = {"cbf": "regular CBF", "docbf": "DO-CBF", "dopcbf": "DOp-CBF", "robust": "robust (worst case)"}
@@ -21,12 +24,8 @@ def _plt():
     return plt
 
 
-def _save(fig, path: str | os.PathLike) -> Path:
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=110)
-    os.replace(tmp, path)
-    return path
+def _save(fig: Any, path: str | os.PathLike) -> Path:
+    return atomic_save_figure(fig, path, dpi=110)
 
 
 STYLES = {"cbf": "-", "docbf": "--", "dopcbf": "-", "robust": ":"}

@@ -60,7 +60,7 @@ def make_policy(row: Row, seed: int, policies_dir: Path):
         from dopcbf_gym.agents.nominal import BatchedNominalPolicy
 
         return BatchedNominalPolicy()
-    from dopcbf_gym.evaluation import FullThrottle
+    from dopcbf_gym.agents.simple import FullThrottle
 
     return FullThrottle()
 

@@ -21,17 +21,17 @@ from __future__ import annotations
 
 import hashlib
 import importlib
+import io
 import itertools
 import json
 import math
-import os
-import tempfile
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from dopcbf_gym.io import atomic_write_json, atomic_write_text, jsonable
 from dopcbf_gym.metrics import mean_ci95
 from dopcbf_gym.sweep.executor import JobOutcome, map_jobs
 
@@ -44,24 +44,13 @@ _BUILTIN: dict[str, str] = {
 JOB_KINDS: dict[str, str] = dict(_BUILTIN)
 
 
-def write_json_atomic(path: Path, data: Any) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(data, f, indent=2, sort_keys=True, default=_json_default)
-    os.replace(tmp, path)
-
-
-def _json_default(x: Any) -> Any:
-    if hasattr(x, "tolist"):
-        return x.tolist()
-    if hasattr(x, "item"):
-        return x.item()
-    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
+#: the sweep's JSON files go through the project's one writer (NaN is stored as null)
+write_json_atomic = atomic_write_json
 
 
 def canonical(params: Mapping[str, Any]) -> str:
-    return json.dumps(params, sort_keys=True, separators=(",", ":"), default=_json_default)
+    """The job parameters as canonical JSON (the job id hashes it: unchanged, so old sweeps resume)."""
+    return json.dumps(jsonable(params), sort_keys=True, separators=(",", ":"))
 
 
 @dataclass(frozen=True)
@@ -267,8 +256,8 @@ def aggregate_sweep(config: SweepConfig, out: str | Path) -> list[dict[str, Any]
         row: dict[str, Any] = dict(g["config"])
         row["n"] = len(g["runs"])
         names = sorted({k for r in g["runs"] for k, v in r.items() if isinstance(v, (int, float))})
-        for name in names:
-            m, lo, hi = mean_ci95([float(r[name]) for r in g["runs"] if name in r])
+        for name in names:  # a metric stored as null (NaN) counts as NaN
+            m, lo, hi = mean_ci95([math.nan if r[name] is None else float(r[name]) for r in g["runs"] if name in r])
             row[name] = m
             row[f"{name}_ci95"] = [lo, hi]
         rows.append(row)
@@ -288,13 +277,12 @@ def _write_table(rows: list[dict[str, Any]], group_keys: list[str], out: Path) -
 
     metric_names = sorted({k for r in rows for k in r if k not in group_keys and k != "n" and not k.endswith("_ci95")})
     header = [*group_keys, "n", *metric_names]
-    tmp = out / ".aggregate.csv.tmp"
-    with open(tmp, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(header)
-        for r in rows:
-            w.writerow([r.get(k, "") for k in header])
-    os.replace(tmp, out / "aggregate.csv")
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(header)
+    for r in rows:
+        w.writerow([r.get(k, "") for k in header])
+    atomic_write_text(out / "aggregate.csv", buf.getvalue())
     lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
     for r in rows:
         cells = [_fmt(r.get(k, "")) for k in [*group_keys, "n"]]
@@ -305,6 +293,4 @@ def _write_table(rows: list[dict[str, Any]], group_keys: list[str], out: Path) -
             else:
                 cells.append("")
         lines.append("| " + " | ".join(cells) + " |")
-    tmp = out / ".aggregate.md.tmp"
-    tmp.write_text("\n".join(lines) + "\n")
-    os.replace(tmp, out / "aggregate.md")
+    atomic_write_text(out / "aggregate.md", "\n".join(lines) + "\n")

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
+
+from dopcbf_gym.io import atomic_save_figure
 
 #: metrics shown first when a sweep reports them (safety before comfort and return)
 PREFERRED = (
@@ -61,9 +61,6 @@ def sweep_figure(rows: Sequence[dict[str, Any]], group_keys: Sequence[str], path
     n = sorted({r["n"] for r in rows})
     fig.suptitle(f"{title}: mean over {'/'.join(map(str, n))} job(s) per configuration, 95 % interval", fontsize=10)
     fig.tight_layout()
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=100)
-    os.replace(tmp, path)
+    path = atomic_save_figure(fig, path, dpi=100)
     plt.close(fig)
     return path
