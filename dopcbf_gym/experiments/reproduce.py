@@ -82,7 +82,7 @@ class ReproduceOptions:
 
     def __post_init__(self) -> None:
         V.positive_int("roads", self.roads)
-        from dopcbf_gym.sweep.executor import BACKENDS
+        from dopcbf_gym.parallel import BACKENDS
 
         V.choice("backend", self.backend, BACKENDS)
         V.positive_int("chunk_size", self.chunk_size)

@@ -27,7 +27,7 @@ from dopcbf_gym.experiments.runner import PRESETS, ExperimentConfig, effective_g
 from dopcbf_gym.io import atomic_write_json, fingerprint, jsonable
 from dopcbf_gym.metrics import summarize
 from dopcbf_gym.roads import KnotRoad, random_road
-from dopcbf_gym.sweep.executor import map_jobs
+from dopcbf_gym.parallel import map_jobs
 
 #: the per-road summary fields the study keeps (all from :func:`summarize`)
 KEEP = (

@@ -33,7 +33,7 @@ from typing import Any
 
 from dopcbf_gym.io import atomic_write_json, atomic_write_text, jsonable
 from dopcbf_gym.metrics import mean_ci95
-from dopcbf_gym.sweep.executor import JobOutcome, map_jobs
+from dopcbf_gym.parallel import JobOutcome, map_jobs
 
 # kind -> "module:function"; each function takes (params: dict, job_dir: Path) -> dict of metrics
 _BUILTIN: dict[str, str] = {
