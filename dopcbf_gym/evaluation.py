@@ -100,7 +100,7 @@ def evaluate_batched(
     filt = layer if (layer != "none" or uses_engine) else None
     venv = GradedACCVectorEnv(
         num_envs=n,
-        filter=filt,
+        layer=filt,
         gains=gains,
         intervention_penalty=intervention_penalty,
         max_episode_steps=None,

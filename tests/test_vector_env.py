@@ -32,7 +32,7 @@ def batched_vec(n, filt, solver, max_steps, **kw):
         ENV_ID,
         num_envs=n,
         vectorization_mode="vector_entry_point",
-        filter=filt,
+        layer=filt,
         solver=solver,
         max_episode_steps=max_steps,
         **kw,
@@ -221,7 +221,7 @@ def test_same_step_mode_gives_the_final_observation_and_the_same_trajectory():
 
 
 def test_reset_mask_resets_only_the_masked_sub_envs():
-    vec = GradedACCVectorEnv(3, filter="dopcbf", task="paper")
+    vec = GradedACCVectorEnv(3, layer="dopcbf", task="paper")
     vec.reset(seed=0)
     for _ in range(5):
         vec.step(np.full((3, 1), 0.5, dtype=np.float32))
@@ -246,10 +246,10 @@ def test_disabled_autoreset_requires_a_manual_reset():
 
 
 def test_bad_input_is_rejected_early():
-    with pytest.raises(ValueError, match="filter"):
-        GradedACCVectorEnv(2, filter="dop")
+    with pytest.raises(ValueError, match="layer"):
+        GradedACCVectorEnv(2, layer="dop")
     with pytest.raises(ValueError, match="solver"):
-        GradedACCVectorEnv(2, filter="dopcbf", solver="gurobi")
+        GradedACCVectorEnv(2, layer="dopcbf", solver="gurobi")
     with pytest.raises(ValueError, match="initial_gapp"):
         GradedACCVectorEnv(2, initial_gapp=3.0)
     with pytest.raises(ValueError, match="autoreset_mode"):
@@ -312,7 +312,7 @@ def test_determinism_and_returned_data_not_reused():
 
 
 def test_reset_options_reach_every_sub_env():
-    vec = GradedACCVectorEnv(3, filter="dopcbf")
+    vec = GradedACCVectorEnv(3, layer="dopcbf")
     obs, info = vec.reset(seed=0, options={"road": "flat", "initial_gap": 50.0, "leader_speed": 15.0})
     np.testing.assert_array_equal(obs[:, 0], 50.0)
     np.testing.assert_array_equal(info["v_lead"], 15.0)
@@ -340,3 +340,19 @@ def test_intervention_penalty_matches_the_wrapper():
         penalised += int((r_v < r_p - 1e-12).sum())
         assert not (r_v > r_p + 1e-12).any()  # a penalty never pays
     assert penalised > 0
+
+
+def test_filter_is_the_deprecated_spelling_of_layer_and_warns_once():
+    import warnings
+
+    import dopcbf_gym.layers as layers
+
+    layers._warned.discard("GradedACCVectorEnv:filter")
+    with pytest.warns(DeprecationWarning, match="use layer="):
+        vec = GradedACCVectorEnv(2, filter="cbf")
+    assert vec.layer == "cbf" and vec.engine.layer == "cbf"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the second use is silent
+        assert GradedACCVectorEnv(2, filter="dopcbf").layer == "dopcbf"
+    with pytest.raises(TypeError, match="layer= only"):
+        GradedACCVectorEnv(2, layer="cbf", filter="cbf")

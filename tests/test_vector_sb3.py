@@ -18,7 +18,7 @@ N = 3
 def dummy(layer, max_steps, seed):
     def make():
         env = gym.make("dopcbf_gym/GradedACC-v0", max_episode_steps=max_steps)
-        if layer != "none":
+        if layer is not None:
             env = SafetyFilter(env, layer=layer, solver="closed_form")
         return Monitor(env)
 
@@ -27,7 +27,7 @@ def dummy(layer, max_steps, seed):
     return vec
 
 
-@pytest.mark.parametrize("layer", ["none", "dopcbf"])
+@pytest.mark.parametrize("layer", [None, "none", "dopcbf"])
 def test_adapter_matches_dummy_vec_env_of_monitored_envs(layer):
     ref = dummy(layer, 60, 4)
     vec = make_sb3_vecenv(N, layer=layer, seed=4, env_kwargs={"max_episode_steps": 60})
@@ -45,8 +45,11 @@ def test_adapter_matches_dummy_vec_env_of_monitored_envs(layer):
         np.testing.assert_allclose(r_v, r_r, atol=1e-5)  # float32 rewards
         for k in range(N):
             assert i_v[k]["cost"] == i_r[k]["cost"]
-            if layer != "none":
+            if layer is None:  # no filter at all: no filter info, as the bare scalar env
+                assert "intervened" not in i_v[k] and "safety_filter" not in i_r[k]
+            else:  # "none" means what it means in SafetyFilter: the observer runs, nothing is projected
                 assert i_v[k]["intervened"] == i_r[k]["safety_filter"]["intervened"]
+                assert not (layer == "none" and i_v[k]["intervened"])
             if d_r[k]:
                 episodes += 1
                 np.testing.assert_allclose(i_v[k]["terminal_observation"], i_r[k]["terminal_observation"], atol=1e-4)

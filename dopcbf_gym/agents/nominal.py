@@ -47,13 +47,14 @@ import numpy as np
 import scipy.sparse as sp
 
 from dopcbf_gym import _validate as V
-from dopcbf_gym.barriers import BARRIER_KINDS, ACCBarrier, CBFGains
+from dopcbf_gym.barriers import ACCBarrier, CBFGains
 from dopcbf_gym.interface import piecewise_accel_to_action
+from dopcbf_gym.layers import LAYERS
 from dopcbf_gym.model import ACCModel, ArrayLike
 from dopcbf_gym.observer import RoadGradeObserver
 from dopcbf_gym.qp import make_osqp, project_1d, reset_osqp
 
-NOMINAL_LAYERS = (*BARRIER_KINDS, "none")
+NOMINAL_LAYERS = LAYERS  # the one vocabulary: dopcbf_gym.layers
 NOMINAL_SOLVERS = ("osqp", "closed_form")
 
 

@@ -14,7 +14,7 @@ SHOWN = ("episodes", "collision_episodes_pct", "violation_episodes_pct", "violat
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    from dopcbf_gym.wrappers.safety_filter import LAYERS  # light: no torch
+    from dopcbf_gym.layers import LAYERS  # light: no torch
 
     parser.add_argument("run_dir", help="a run directory of `dopcbf train` (or the path of its model.zip)")
     parser.add_argument(

@@ -22,11 +22,12 @@ from dopcbf_gym import _validate as V
 from dopcbf_gym.agents.nominal import CLFParams, NominalController
 from dopcbf_gym.barriers import ACCBarrier, CBFGains
 from dopcbf_gym.envs.graded_acc import GradedACCEnv
+from dopcbf_gym.layers import LAYERS
 from dopcbf_gym.metrics import summarize
 from dopcbf_gym.model import ACCModel, VehicleParams
 from dopcbf_gym.roads import RoadProfile, make_road
 from dopcbf_gym.rollout import Trajectory, rollout
-from dopcbf_gym.wrappers.safety_filter import LAYERS, SafetyFilter
+from dopcbf_gym.wrappers.safety_filter import SafetyFilter
 
 #: columns of the tidy time series (one row per control step)
 TIMESERIES_COLUMNS = (

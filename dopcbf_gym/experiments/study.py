@@ -26,8 +26,8 @@ from dopcbf_gym.experiments.batch import simulate_batch
 from dopcbf_gym.experiments.runner import PRESETS, ExperimentConfig, effective_gains
 from dopcbf_gym.io import atomic_write_json, fingerprint, jsonable
 from dopcbf_gym.metrics import summarize
-from dopcbf_gym.roads import KnotRoad, random_road
 from dopcbf_gym.parallel import map_jobs
+from dopcbf_gym.roads import KnotRoad, random_road
 
 #: the per-road summary fields the study keeps (all from :func:`summarize`)
 KEEP = (

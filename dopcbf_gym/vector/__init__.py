@@ -2,11 +2,13 @@
 
 - :class:`~dopcbf_gym.vector.engine.BatchedACC`: ``N`` plants + observers + safety filters as arrays;
 - :class:`GradedACCVectorEnv`: ``gym.make_vec("dopcbf_gym/GradedACC-v0", num_envs=N,
-  vectorization_mode="vector_entry_point", filter="dopcbf")``;
+  vectorization_mode="vector_entry_point", layer="dopcbf")``;
 - :func:`make_sb3_vecenv`: the same as a stable-baselines3 ``VecEnv`` (``dopcbf train --engine batched``).
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 from dopcbf_gym.vector.engine import FILTERS, BatchedACC, StepResult
 from dopcbf_gym.vector.vector_env import GradedACCVectorEnv, make_graded_acc_vector_env
@@ -14,12 +16,12 @@ from dopcbf_gym.vector.vector_env import GradedACCVectorEnv, make_graded_acc_vec
 
 def make_sb3_vecenv(
     num_envs: int,
-    layer: str = "none",
+    layer: str | None = "none",
     seed: int | None = None,
     env_kwargs: dict | None = None,
-    gains=None,
+    gains: Any = None,
     solver: str = "closed_form",
-):
+) -> Any:
     """A stable-baselines3 ``VecEnv`` of ``num_envs`` batched graded-road ACC envs (see :mod:`.sb3`)."""
     from dopcbf_gym.vector.sb3 import make_sb3_vecenv as _make
 

@@ -28,12 +28,13 @@ from dopcbf_gym.envs.graded_acc import GradedACCConfig, acc_observation
 from dopcbf_gym.envs.leaders import SWITCH_TOL_S, LeaderPlan, leader_speed_limit
 from dopcbf_gym.envs.rewards import reward_terms
 from dopcbf_gym.interface import piecewise_accel_to_action, piecewise_action_to_accel
+from dopcbf_gym.layers import LAYERS
 from dopcbf_gym.model import ACCModel
 from dopcbf_gym.observer import RoadGradeObserver, error_bound_step, road_grade_observer_step, theta_from_disturbance
 from dopcbf_gym.qp import SOLVERS, ScalarFilterQP, project_1d
 from dopcbf_gym.roads import RoadBatch, RoadProfile
 
-FILTERS = ("dopcbf", "docbf", "cbf", "robust", "none")
+FILTERS = LAYERS  # the one vocabulary: dopcbf_gym.layers
 
 
 class StepResult(NamedTuple):

@@ -11,7 +11,7 @@ import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 
 from dopcbf_gym import _validate as V
-from dopcbf_gym.vector.engine import FILTERS
+from dopcbf_gym.layers import LAYERS
 from dopcbf_gym.vector.vector_env import GradedACCVectorEnv
 
 #: per-step info keys handed to SB3 callbacks (as the scalar env's info has them)
@@ -118,25 +118,28 @@ class GradedACCSB3VecEnv(VecEnv):
 
 def make_sb3_vecenv(
     num_envs: int,
-    layer: str = "none",
+    layer: str | None = "none",
     seed: int | None = None,
     env_kwargs: dict | None = None,
-    gains=None,
+    gains: Any = None,
     solver: str = "closed_form",
 ) -> GradedACCSB3VecEnv:
     """SB3 ``VecEnv`` of ``num_envs`` batched graded-road ACC envs behind safety layer ``layer``.
 
-    ``layer``: ``"none"`` (no filter) or ``"dopcbf"``, ``"docbf"``, ``"cbf"``, ``"robust"``;
+    ``layer``: one of :data:`dopcbf_gym.layers.LAYERS` (``"none"``: the observer runs and
+    ``info["safety_filter"]`` is reported, nothing is projected, exactly as the scalar
+    :class:`~dopcbf_gym.wrappers.SafetyFilter`), or ``None``: no filter at all;
     ``seed``: sub-env ``i`` is seeded ``seed + i`` at the first reset (as
     ``make_vec_env(..., seed=seed)`` does for a ``DummyVecEnv``); ``env_kwargs``: the scalar
     env's config keys plus ``max_episode_steps`` (default 1000) and ``intervention_penalty``;
     ``gains``: :class:`CBFGains` or dict; ``solver``: ``"closed_form"`` or ``"osqp"``.
     """
-    V.choice("layer", layer, FILTERS)
+    if layer is not None:
+        V.choice("layer", layer, LAYERS)
     kwargs = dict(env_kwargs or {})
     venv = GradedACCVectorEnv(
         num_envs=num_envs,
-        filter=None if layer == "none" else layer,
+        layer=layer,
         gains=gains,
         solver=solver,
         autoreset_mode="SameStep",

@@ -11,8 +11,9 @@ from gymnasium.vector.utils import batch_space
 from dopcbf_gym import _validate as V
 from dopcbf_gym.barriers import CBFGains
 from dopcbf_gym.envs.graded_acc import GradedACCConfig, GradedACCEnv
+from dopcbf_gym.layers import LAYERS, layer_argument, warn_deprecated
 from dopcbf_gym.model import ACCModel
-from dopcbf_gym.vector.engine import FILTERS, BatchedACC, StepResult
+from dopcbf_gym.vector.engine import BatchedACC, StepResult
 
 _MODES = {m.value: m for m in AutoresetMode}
 
@@ -29,14 +30,14 @@ class GradedACCVectorEnv(VectorEnv):
     """``num_envs`` graded-road ACC envs (optionally behind the safety filter) stepped as numpy arrays.
 
     Equivalent, step by step, to ``num_envs`` copies of ``gym.make("dopcbf_gym/GradedACC-v0")``
-    (each wrapped in :class:`~dopcbf_gym.wrappers.SafetyFilter` when `filter` is set) in a
+    (each wrapped in :class:`~dopcbf_gym.wrappers.SafetyFilter` when `layer` is set) in a
     :class:`gymnasium.vector.SyncVectorEnv`, seeded ``seed + i``; only faster.
     Made by ``gym.make_vec("dopcbf_gym/GradedACC-v0", num_envs=N, vectorization_mode="vector_entry_point", ...)``.
 
     ## Parameters
-    `num_envs`; `filter`: `None` (default: no filter, no observer), or a layer of the safety
-    filter: `"dopcbf"`, `"docbf"`, `"cbf"`, `"robust"` or `"none"` (observer runs, the action
-    passes unchanged); `gains` (:class:`CBFGains` or dict); `solver`: `"closed_form"`
+    `num_envs`; `layer`: `None` (default: no filter, no observer), or a safety layer of
+    :data:`dopcbf_gym.layers.LAYERS`: `"dopcbf"`, `"docbf"`, `"cbf"`, `"robust"` or `"none"`
+    (observer runs, the action passes unchanged; `filter=` is the deprecated spelling); `gains` (:class:`CBFGains` or dict); `solver`: `"closed_form"`
     (default, vectorised) or `"osqp"` (a per-env loop over OSQP projectors, the reference);
     `model`: the :class:`ACCModel` the filter believes (default: the plant's);
     `intervention_penalty`; `max_episode_steps` (default 1000 = 100 s; `None`: no limit);
@@ -73,7 +74,7 @@ class GradedACCVectorEnv(VectorEnv):
     def __init__(
         self,
         num_envs: int = 1,
-        filter: str | None = None,  # noqa: A002 (the documented option name)
+        layer: str | None = None,
         gains: CBFGains | dict[str, Any] | None = None,
         solver: str = "closed_form",
         model: ACCModel | None = None,
@@ -83,15 +84,15 @@ class GradedACCVectorEnv(VectorEnv):
         render_mode: str | None = None,
         config: GradedACCConfig | dict[str, Any] | None = None,
         task: str | None = None,
+        filter: str | None = None,  # noqa: A002 - the deprecated spelling of layer
         **env_kwargs: Any,
     ) -> None:
         if render_mode is not None:
             raise ValueError(f"GradedACCVectorEnv does not render; got render_mode={render_mode!r}")
         self.num_envs = V.positive_int("num_envs", num_envs)
         self.config = GradedACCConfig.build(config, task, **env_kwargs)
-        if filter is not None:
-            V.choice("filter", filter, FILTERS)
-        self.filter = filter
+        layer = layer_argument(layer, filter, "GradedACCVectorEnv")
+        self.layer = None if layer is None else V.choice("layer", layer, LAYERS)
         self.max_episode_steps = (
             None if max_episode_steps is None else V.positive_int("max_episode_steps", max_episode_steps)
         )
@@ -104,7 +105,7 @@ class GradedACCVectorEnv(VectorEnv):
         self.engine = BatchedACC(
             self.num_envs,
             self.config,
-            layer=filter,
+            layer=self.layer,
             gains=gains,
             solver=solver,
             model=model,
@@ -119,12 +120,18 @@ class GradedACCVectorEnv(VectorEnv):
         self._autoreset = np.zeros(n, dtype=bool)
         self._all = np.ones(n, dtype=bool)
         self._all.flags.writeable = False
-        self._layer_arr = np.full(n, filter, dtype=object)
+        self._layer_arr = np.full(n, self.layer, dtype=object)
         self._layer_arr.flags.writeable = False
         self._nan = np.full(n, np.nan)
         self._nan.flags.writeable = False
         self._leader_kinds = np.full(n, "", dtype=object)
         self._started = False
+
+    @property
+    def filter(self) -> str | None:
+        """Deprecated name of :attr:`layer`."""
+        warn_deprecated("GradedACCVectorEnv.filter", "GradedACCVectorEnv.filter is deprecated, use .layer")
+        return self.layer
 
     # --- reset ---------------------------------------------------------------------------
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
@@ -274,7 +281,7 @@ class GradedACCVectorEnv(VectorEnv):
                 "alive": at_reset(None if res is None else res.alive_term, 0.0),
             },
         }
-        if self.filter is not None:
+        if self.layer is not None:
             f = res
 
             def col(x):

@@ -21,11 +21,10 @@ from dopcbf_gym.envelope import (
     warn_if_uncertified,
 )
 from dopcbf_gym.interface import DeclaresRoad, SafetyInterface
+from dopcbf_gym.layers import LAYERS  # the one vocabulary of safety layers
 from dopcbf_gym.model import ACCModel
 from dopcbf_gym.observer import RoadGradeObserver
 from dopcbf_gym.qp import SOLVERS, ScalarFilterQP
-
-LAYERS = ("dopcbf", "docbf", "cbf", "robust", "none")
 
 
 class SafetyFilter(gym.Wrapper):
