@@ -6,16 +6,21 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint perf bench reproduce clean
+.PHONY: run test check lint perf bench reproduce clean
 
 run: $(STAMP)
 	$(BIN)/dopcbf benchmark
 
-test: $(STAMP)
+test: check
 	$(BIN)/python -m pytest -q
 
-lint: $(STAMP)
-	$(BIN)/ruff check . && $(BIN)/ruff format --check .
+# what CI runs before the tests (.ci/run -> make test): lint, format and type check
+check: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+	$(BIN)/python -m mypy dopcbf_gym
+
+lint: check
 
 perf: $(STAMP)
 	$(BIN)/dopcbf perf

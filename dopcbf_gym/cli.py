@@ -10,6 +10,7 @@ import argparse
 import copy
 import importlib
 import sys
+from typing import Any
 
 COMMANDS = {
     "benchmark": "dopcbf_gym.commands.benchmark",  # shielded vs unshielded agents (the main job)
@@ -24,7 +25,7 @@ COMMANDS = {
 }
 
 
-def _available() -> dict[str, object]:
+def _available() -> dict[str, Any]:
     mods = {}
     for name, path in COMMANDS.items():
         try:

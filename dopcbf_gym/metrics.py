@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Mapping, Sequence
-from typing import Any
+from typing import Any, overload
 
 import numpy as np
 
@@ -138,14 +138,18 @@ def following_metrics(D: np.ndarray, v: np.ndarray, v_lead: np.ndarray) -> dict[
     }
 
 
-def improvement_pct(baseline: ArrayLike, new: ArrayLike) -> ArrayLike:
+@overload
+def improvement_pct(baseline: float, new: float) -> float: ...
+@overload
+def improvement_pct(baseline: np.ndarray | Sequence[float], new: np.ndarray | Sequence[float]) -> np.ndarray: ...
+def improvement_pct(baseline: Any, new: Any) -> Any:
     """Relative improvement ``100 (baseline - new) / baseline`` [%] (positive: ``new`` is smaller)."""
     b = np.asarray(baseline, dtype=float)
     out = 100.0 * (b - np.asarray(new, dtype=float)) / b
     return float(out) if out.ndim == 0 else out
 
 
-def distribution(values: Sequence[float]) -> dict[str, float]:
+def distribution(values: Sequence[float] | np.ndarray) -> dict[str, float]:
     """``n``, mean, std, min, median, max of the finite values (NaN entries are dropped)."""
     x = np.asarray(values, dtype=float)
     x = x[np.isfinite(x)]

@@ -303,7 +303,7 @@ def ppo_curves(
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 3.5))
-    styles = {"scalar": {"lw": 3.0, "alpha": 0.6}, "batched": {"lw": 1.5, "ls": "--"}}
+    styles: dict[str, dict[str, Any]] = {"scalar": {"lw": 3.0, "alpha": 0.6}, "batched": {"lw": 1.5, "ls": "--"}}
     for name, rows in curves.items():
         if rows:
             ax.plot(

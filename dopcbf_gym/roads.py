@@ -218,7 +218,7 @@ def three_section_road(
     s3 = s2 + float(decline_length)
     s4 = s3 + ramp_length
     road = KnotRoad([0.0, s1, s2, s3, s4], [0.0, 0.0, decline, decline, incline], name="three-section")
-    road.sections = {"flat": (0.0, s1), "decline": (s2, s3), "incline": (s4, math.inf)}  # type: ignore[attr-defined]
+    road.sections = {"flat": (0.0, s1), "decline": (s2, s3), "incline": (s4, math.inf)}
     return road
 
 

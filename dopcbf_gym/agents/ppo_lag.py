@@ -329,7 +329,7 @@ class CostRolloutBuffer(RolloutBuffer):
         self.reward_advantages = np.zeros(shape, dtype=np.float32)
         super().reset()
 
-    def add(  # type: ignore[override]
+    def add(
         self,
         obs: np.ndarray,
         action: np.ndarray,
@@ -664,8 +664,8 @@ class PPOLag(PPO):
                 ):
                     terminal_obs = self.policy.obs_to_tensor(infos[idx]["terminal_observation"])[0]
                     with th.no_grad():
-                        terminal_value = self.policy.predict_values(terminal_obs)[0]  # type: ignore[arg-type]
-                        terminal_cost_value = self.policy.predict_cost_values(terminal_obs)[0]  # type: ignore[arg-type]
+                        terminal_value = self.policy.predict_values(terminal_obs)[0]
+                        terminal_cost_value = self.policy.predict_cost_values(terminal_obs)[0]
                     rewards[idx] += self.gamma * terminal_value
                     buffer_costs[idx] += self.cost_gamma * float(terminal_cost_value.item())
 

@@ -171,16 +171,17 @@ def train(
     wall = time.perf_counter() - t0
     done = int(model.num_timesteps) - steps0
     save_checkpoint(model, run_dir, vecnorm)
-    info = {
+    steps_per_s = done / wall if wall > 0 else math.nan
+    info: dict[str, Any] = {
         "num_timesteps": int(model.num_timesteps),
         "steps_this_segment": done,
         "wall_s": wall,
-        "steps_per_s": done / wall if wall > 0 else math.nan,
+        "steps_per_s": steps_per_s,
         "resumed_from": resumed_from,
     }
     write_final_model(run_dir, model, vecnorm, info)
     venv.close()
-    return TrainResult(run_dir, model, cfg, info["steps_per_s"], wall, resumed_from)
+    return TrainResult(run_dir, model, cfg, steps_per_s, wall, resumed_from)
 
 
 def _config(config: TrainConfig | str | None, filter: str | None, kwargs: dict[str, Any]) -> TrainConfig:
@@ -224,7 +225,7 @@ def train_many(jobs: Sequence[Mapping[str, Any]], workers: int = 1) -> list[dict
         j = dict(j)
         if "run_dir" not in j:
             raise ValueError(f"every job needs a run_dir, got {j}")
-        out = {k: j.pop(k) for k in ("run_dir", "progress_bar", "tensorboard") if k in j}
+        out: dict[str, Any] = {k: j.pop(k) for k in ("run_dir", "progress_bar", "tensorboard") if k in j}
         out.setdefault("progress_bar", workers == 1)
         out["config"] = j.pop("config") if "config" in j else _config(None, j.pop("filter", None), j)
         todo.append(out)

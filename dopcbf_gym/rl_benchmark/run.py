@@ -81,7 +81,9 @@ def _eval_task(task: dict[str, Any]) -> dict[str, Any]:
         members = [make_policy(row, train_seeds[0], Path(task["policies_dir"]))]
     t0 = time.perf_counter()
     out = []
-    scenarios = [(ld, task["seeds"], {"leader": ld}, None) for ld in task["leaders"]]
+    scenarios: list[tuple[str, list[int], dict[str, Any], dict[str, Any] | None]] = [
+        (ld, task["seeds"], {"leader": ld}, None) for ld in task["leaders"]
+    ]
     ts = three_section_road()
     scenarios.append(("three_section", [0], {"task": "paper", "road": "three_section"}, dict(ts.sections)))
     for name, seeds, env_kwargs, sections in scenarios:

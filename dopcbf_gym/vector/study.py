@@ -25,7 +25,7 @@ def p_controller(gain: float = 0.5) -> Callable[[BatchedACC], np.ndarray]:
 
     def policy(eng: BatchedACC) -> np.ndarray:
         u = np.clip(gain * (eng.config.v_ref - eng.v), eng._u_min, eng._u_max)
-        return piecewise_accel_to_action(u, eng._u_min, eng._u_max)
+        return np.asarray(piecewise_accel_to_action(u, eng._u_min, eng._u_max))
 
     return policy
 

@@ -96,7 +96,7 @@ class HighwayGradedEnv(AbstractEnv):
     gap, speeds). Headless: ``SDL_VIDEODRIVER=dummy`` is set if unset (offscreen pygame surfaces).
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, config: dict[str, Any] | None = None, render_mode: str | None = None, **kwargs: Any) -> None:
         if config is not None and kwargs:

@@ -44,7 +44,7 @@ class GradedEgoVehicle(Vehicle):
     def longitudinal_accel(self, u: float) -> float:
         """Total acceleration [m/s^2] the plant gives for the command ``u`` [m/s^2] now."""
         drag = self.model.f_v(self.speed) if self.drag else 0.0
-        return u + drag + self.grade_accel()
+        return float(u + drag + self.grade_accel())
 
     def step(self, dt: float) -> None:
         self.clip_actions()
