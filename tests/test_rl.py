@@ -76,7 +76,9 @@ def test_tiny_training_writes_model_logs_checkpoint_and_resume_continues(tmp_pat
     assert [int(r["collisions_total"]) for r in log] == coll.tolist()
     # the DOp-CBF filter keeps training safe (h_true >= 0 at every step), as the benchmark claims
     assert int(log[-1]["violation_steps_total"]) == 0 and int(log[-1]["collisions_total"]) == 0
-    assert all(float(r["intervention_rate"]) >= 0.0 for r in log)
+    # the scalar env reports every intervention: a share of each rollout's steps, never NaN
+    # (NaN would mean the filter's info was lost; the counting itself: test_safety_log_counts_...)
+    assert all(0.0 <= float(r["intervention_rate"]) <= 1.0 for r in log), [r["intervention_rate"] for r in log]
 
 
 def test_train_cli_and_script_share_the_command(tmp_path):
@@ -89,6 +91,43 @@ def test_train_cli_and_script_share_the_command(tmp_path):
     assert (run / "model.zip").exists()
     cfg = (run / "config.yaml").read_text()
     assert "layer: none" in cfg and "n_epochs: 1" in cfg
+    # layer "none": the observer runs and reports, nothing is projected, so no intervention is logged
+    assert [float(r["intervention_rate"]) for r in _rows(run / "training_log.csv")] == [0.0]  # one rollout
+
+
+def test_safety_log_counts_interventions_collisions_and_violations_per_rollout(tmp_path):
+    from types import SimpleNamespace
+
+    from stable_baselines3.common.logger import configure
+
+    cb = rl.SafetyLogCallback(tmp_path / "log.csv")
+    venv = SimpleNamespace(num_envs=2)
+    model = SimpleNamespace(num_timesteps=0, logger=configure(None, []), get_env=lambda: venv)
+    cb.init_callback(model)  # type: ignore[arg-type]
+    cb.on_training_start({}, {})
+    cb.on_rollout_start()
+
+    def sf(intervened, layer="dopcbf"):
+        return {"intervened": intervened, "layer": layer}
+
+    steps = [  # (infos of env 0 and env 1, dones)
+        ([{"cost": 0.0, "collision": False, "jerk": 1.0, "safety_filter": sf(True)},
+          {"cost": 1.0, "collision": False, "jerk": -1.0, "safety_filter": sf(False)}], [False, False]),
+        ([{"cost": 0.0, "collision": False, "jerk": 3.0, "safety_filter": sf(True)},
+          {"cost": 1.0, "collision": True, "jerk": -3.0, "safety_filter": sf(True, "none")},], [False, True]),
+    ]  # fmt: skip
+    for infos, dones in steps:
+        model.num_timesteps += 2
+        cb.locals = {"infos": infos, "dones": np.array(dones)}
+        cb.on_step()
+    cb.on_rollout_end()
+    row = _rows(tmp_path / "log.csv")[0]
+    # 2 of 4 steps intervened ("none" never counts: it only observes), 2 of 4 violate, 1 collision,
+    # and env 1's ended episode had a violation
+    assert float(row["intervention_rate"]) == 0.5 and float(row["violation_rate"]) == 0.5
+    assert int(row["collisions"]) == 1 and int(row["violation_steps_total"]) == 2
+    assert float(row["violation_episode_rate"]) == 1.0 and int(row["timesteps"]) == 4
+    assert float(row["rms_jerk"]) == pytest.approx(np.sqrt(5.0))
 
 
 def test_train_config_validation(tmp_path):
@@ -128,16 +167,24 @@ def test_train_config_validation(tmp_path):
     assert top < rl.heldout_roads(1)[0]
 
 
-def test_batched_engine_is_lazy_with_a_clear_error_if_missing():
-    try:
-        import dopcbf_gym.vector  # noqa: F401
-    except ImportError:
-        with pytest.raises(RuntimeError, match="batched"):
-            rl.make_vec_env("dopcbf", 2, 0, engine="batched")
-    else:
-        venv = rl.make_vec_env("dopcbf", 2, 0, engine="batched")
-        assert venv.num_envs == 2
-        venv.close()
+def test_batched_engine_is_lazy_with_a_clear_error_if_missing(monkeypatch):
+    import subprocess
+    import sys
+
+    # lazy: building the RL API does not import the batched engine
+    code = "import sys, dopcbf_gym.agents.rl; print('dopcbf_gym.vector' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False", out.stderr
+    venv = rl.make_vec_env("dopcbf", 2, 0, engine="batched")
+    assert venv.num_envs == 2 and type(venv).__module__ == "dopcbf_gym.vector.sb3"
+    venv.close()
+    # an installation without the engine: a clear error that names the alternative
+    monkeypatch.setitem(sys.modules, "dopcbf_gym.vector", None)  # `import` now raises ImportError
+    with pytest.raises(RuntimeError, match="engine='batched'.*use engine='scalar'"):
+        rl.make_vec_env("dopcbf", 2, 0, engine="batched")
+    venv = rl.make_vec_env("dopcbf", 2, 0, engine="scalar")  # the scalar engine does not need it
+    assert venv.num_envs == 2
+    venv.close()
 
 
 # ---------------------------------------------------------------------------------------

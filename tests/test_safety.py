@@ -32,13 +32,32 @@ UNIFORM = staticmethod(lambda rng: rng.uniform(-1, 1, 1).astype(np.float32))
 @pytest.mark.parametrize("policy", [FULL_THROTTLE, UNIFORM], ids=["full-throttle", "uniform-random"])
 def test_dopcbf_keeps_true_barrier_on_200_random_roads(policy):
     env = SafetyFilter(GradedACCEnv(task="paper", road="random"), layer="dopcbf", solver="closed_form")
-    worst = np.inf
+    raw = GradedACCEnv(task="paper", road="random")
+    unsafe_unfiltered = []
     for seed in range(N_ROADS):
-        h, D, _, col = _run(env, policy.__func__, seed)
-        assert not col, f"collision on road seed {seed}"
-        assert h.min() >= 0.0, f"h_true = {h.min():.4f} < 0 on road seed {seed}"
-        worst = min(worst, h.min())
-    assert np.isfinite(worst)
+        env.reset(seed=seed)
+        rng = np.random.default_rng(seed + 10_000)
+        interventions = 0
+        for _ in range(1000):
+            _, _, term, trunc, info = env.step(policy.__func__(rng))
+            assert not info["collision"], f"collision on road seed {seed}"
+            assert info["h_true"] >= 0.0, f"h_true = {info['h_true']:.4f} < 0 on road seed {seed}"
+            interventions += info["safety_filter"]["intervened"]
+            if term or trunc:
+                break
+        # the same agent (same action stream) without the filter: does this road test the filter?
+        raw.reset(seed=seed)
+        rng = np.random.default_rng(seed + 10_000)
+        for _ in range(1000):
+            _, _, term, trunc, info = raw.step(policy.__func__(rng))
+            if info["h_true"] < 0.0:
+                unsafe_unfiltered.append(seed)
+                assert interventions > 0, f"road {seed}: unsafe unfiltered, yet the filter never acted"
+                break
+            if term or trunc:
+                break
+    # the roads are a real test: without the filter this agent leaves the true safe set on some of them
+    assert len(unsafe_unfiltered) >= (N_ROADS // 2 if policy is FULL_THROTTLE else 3), unsafe_unfiltered
 
 
 @pytest.mark.parametrize("layer", ["dopcbf", "docbf", "robust"])

@@ -241,8 +241,18 @@ def test_disabled_autoreset_requires_a_manual_reset():
     assert tr.all()
     with pytest.raises(RuntimeError, match="reset_mask"):
         vec.step(np.zeros((2, 1), dtype=np.float32))
-    vec.reset(options={"reset_mask": np.array([True, True])})
-    vec.step(np.zeros((2, 1), dtype=np.float32))
+    first, _ = vec.reset(options={"reset_mask": np.array([True, False])})
+    with pytest.raises(RuntimeError, match="reset_mask"):  # row 1 is still done
+        vec.step(np.zeros((2, 1), dtype=np.float32))
+    obs, _ = vec.reset(options={"reset_mask": np.array([False, True])})
+    np.testing.assert_array_equal(obs[0], first[0])  # a masked-out row keeps its state
+    # both rows run a fresh episode: its step counter restarted, so it truncates after 3 steps again
+    truncs = []
+    for _ in range(3):
+        obs, _, te, tr, _ = vec.step(np.zeros((2, 1), dtype=np.float32))
+        assert not te.any() and np.isfinite(obs).all()
+        truncs.append(tr.copy())
+    assert not truncs[0].any() and not truncs[1].any() and truncs[2].all()
 
 
 def test_bad_input_is_rejected_early():
