@@ -2,7 +2,7 @@
 
 :func:`batched_road_study` runs one safety layer on ``n_roads`` seeded random roads at once
 with a simple nominal controller and returns per-road summaries; the timing in
-:mod:`dopcbf_gym.benchmarks` takes any such study function.
+:mod:`dopcbf_gym.perf` takes any such study function.
 """
 
 from __future__ import annotations
