@@ -6,19 +6,27 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint bench reproduce clean
+.PHONY: run test check lint perf bench reproduce clean
 
 run: $(STAMP)
 	$(BIN)/dopcbf benchmark
 
-test: $(STAMP)
+test: check
 	$(BIN)/python -m pytest -q
 
-lint: $(STAMP)
-	$(BIN)/ruff check . && $(BIN)/ruff format --check .
+# what CI runs before the tests (.ci/run -> make test): lint, format and type check
+check: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+	$(BIN)/python -m mypy dopcbf_gym
 
-bench: $(STAMP)
-	$(BIN)/dopcbf bench
+lint: check
+
+perf: $(STAMP)
+	$(BIN)/dopcbf perf
+
+bench: perf  # deprecated name of perf (one release)
+	@echo "make bench: deprecated, use make perf" >&2
 
 reproduce: $(STAMP)
 	$(BIN)/dopcbf reproduce

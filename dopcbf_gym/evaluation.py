@@ -22,9 +22,10 @@ from typing import Any
 import numpy as np
 
 from dopcbf_gym import _validate as V
+from dopcbf_gym.agents.simple import FullThrottle  # re-exported: its home is agents.simple
+from dopcbf_gym.layers import LAYERS
 from dopcbf_gym.metrics import summarize
 from dopcbf_gym.rollout import FIELDS, Trajectory
-from dopcbf_gym.wrappers.safety_filter import LAYERS
 
 #: layers a batched evaluation can deploy (``"none"``: observer only, nothing projected)
 EVAL_LAYERS = LAYERS
@@ -63,17 +64,6 @@ class StackedPolicy:
         )
 
 
-class FullThrottle:
-    """The saturating agent: action +1 at every step (a trivial baseline)."""
-
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        obs = np.asarray(obs)
-        return np.ones((obs.shape[0], 1) if obs.ndim == 2 else (1,), dtype=np.float32)
-
-    def reset(self) -> None:
-        """Stateless."""
-
-
 def evaluate_batched(
     policy: Callable[..., np.ndarray],
     seeds: Sequence[int],
@@ -110,7 +100,7 @@ def evaluate_batched(
     filt = layer if (layer != "none" or uses_engine) else None
     venv = GradedACCVectorEnv(
         num_envs=n,
-        filter=filt,
+        layer=filt,
         gains=gains,
         intervention_penalty=intervention_penalty,
         max_episode_steps=None,

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -42,7 +44,7 @@ def _rows(path):
 # ---------------------------------------------------------------------------------------
 def test_tiny_training_writes_model_logs_checkpoint_and_resume_continues(tmp_path):
     run = tmp_path / "run"
-    kw = {"filter": "dopcbf", "seed": 1, "n_envs": 2, "run_dir": run, "overrides": TINY, "progress_bar": False}
+    kw = {"layer": "dopcbf", "seed": 1, "n_envs": 2, "run_dir": run, "overrides": TINY, "progress_bar": False}
     res = rl.train(timesteps=1024, checkpoint_freq=512, **kw)
     assert res.model.num_timesteps == 1024 and res.resumed_from is None
     for f in ("model.zip", "config.yaml", "versions.json", "training_log.csv", "obs_norm.json", "vecnormalize.pkl"):
@@ -61,7 +63,7 @@ def test_tiny_training_writes_model_logs_checkpoint_and_resume_continues(tmp_pat
     with pytest.raises(FileExistsError):
         rl.train(timesteps=1024, **kw)
     with pytest.raises(ValueError, match="differs"):
-        rl.train(timesteps=2048, resume=True, **{**kw, "filter": "none"})
+        rl.train(timesteps=2048, resume=True, **{**kw, "layer": "none"})
 
     res2 = rl.train(timesteps=2048, checkpoint_freq=512, resume=True, **kw)
     assert res2.resumed_from == 1024 and res2.model.num_timesteps == 2048
@@ -74,24 +76,63 @@ def test_tiny_training_writes_model_logs_checkpoint_and_resume_continues(tmp_pat
     assert [int(r["collisions_total"]) for r in log] == coll.tolist()
     # the DOp-CBF filter keeps training safe (h_true >= 0 at every step), as the benchmark claims
     assert int(log[-1]["violation_steps_total"]) == 0 and int(log[-1]["collisions_total"]) == 0
-    assert all(float(r["intervention_rate"]) >= 0.0 for r in log)
+    # the scalar env reports every intervention: a share of each rollout's steps, never NaN
+    # (NaN would mean the filter's info was lost; the counting itself: test_safety_log_counts_...)
+    assert all(0.0 <= float(r["intervention_rate"]) <= 1.0 for r in log), [r["intervention_rate"] for r in log]
 
 
 def test_train_cli_and_script_share_the_command(tmp_path):
     from dopcbf_gym.cli import main
 
     run = tmp_path / "cli"
-    argv = ["train", "--filter", "none", "--timesteps", "512", "--n-envs", "2", "--run-dir", str(run)]
+    argv = ["train", "--layer", "none", "--timesteps", "512", "--n-envs", "2", "--run-dir", str(run)]
     argv += ["--hp", "n_steps=256", "--hp", "batch_size=128", "--hp", "n_epochs=1", "--no-progress"]
     assert main(argv) == 0
     assert (run / "model.zip").exists()
     cfg = (run / "config.yaml").read_text()
-    assert "filter: none" in cfg and "n_epochs: 1" in cfg
+    assert "layer: none" in cfg and "n_epochs: 1" in cfg
+    # layer "none": the observer runs and reports, nothing is projected, so no intervention is logged
+    assert [float(r["intervention_rate"]) for r in _rows(run / "training_log.csv")] == [0.0]  # one rollout
+
+
+def test_safety_log_counts_interventions_collisions_and_violations_per_rollout(tmp_path):
+    from types import SimpleNamespace
+
+    from stable_baselines3.common.logger import configure
+
+    cb = rl.SafetyLogCallback(tmp_path / "log.csv")
+    venv = SimpleNamespace(num_envs=2)
+    model = SimpleNamespace(num_timesteps=0, logger=configure(None, []), get_env=lambda: venv)
+    cb.init_callback(model)  # type: ignore[arg-type]
+    cb.on_training_start({}, {})
+    cb.on_rollout_start()
+
+    def sf(intervened, layer="dopcbf"):
+        return {"intervened": intervened, "layer": layer}
+
+    steps = [  # (infos of env 0 and env 1, dones)
+        ([{"cost": 0.0, "collision": False, "jerk": 1.0, "safety_filter": sf(True)},
+          {"cost": 1.0, "collision": False, "jerk": -1.0, "safety_filter": sf(False)}], [False, False]),
+        ([{"cost": 0.0, "collision": False, "jerk": 3.0, "safety_filter": sf(True)},
+          {"cost": 1.0, "collision": True, "jerk": -3.0, "safety_filter": sf(True, "none")},], [False, True]),
+    ]  # fmt: skip
+    for infos, dones in steps:
+        model.num_timesteps += 2
+        cb.locals = {"infos": infos, "dones": np.array(dones)}
+        cb.on_step()
+    cb.on_rollout_end()
+    row = _rows(tmp_path / "log.csv")[0]
+    # 2 of 4 steps intervened ("none" never counts: it only observes), 2 of 4 violate, 1 collision,
+    # and env 1's ended episode had a violation
+    assert float(row["intervention_rate"]) == 0.5 and float(row["violation_rate"]) == 0.5
+    assert int(row["collisions"]) == 1 and int(row["violation_steps_total"]) == 2
+    assert float(row["violation_episode_rate"]) == 1.0 and int(row["timesteps"]) == 4
+    assert float(row["rms_jerk"]) == pytest.approx(np.sqrt(5.0))
 
 
 def test_train_config_validation(tmp_path):
-    with pytest.raises(ValueError, match="filter"):
-        rl.resolve_config(filter="dopcbff")
+    with pytest.raises(ValueError, match="layer"):
+        rl.resolve_config(layer="dopcbff")
     with pytest.raises(ValueError, match="seed"):
         rl.resolve_config(seed=rl.MAX_TRAIN_SEED + 1)
     with pytest.raises(ValueError, match="engine"):
@@ -102,21 +143,48 @@ def test_train_config_validation(tmp_path):
         rl.load_hyperparams(path=bad)
     with pytest.raises(ValueError, match="no hyperparameters"):
         rl.load_hyperparams("CartPole-v1")
+    cfg = rl.TrainConfig.resolve(layer="cbf", overrides={"n_steps": 64})
+    assert cfg.hyperparams["n_steps"] == 64 and cfg.layer == "cbf"
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.layer = "none"  # type: ignore[misc]
+    with pytest.raises(ValueError, match="n_stepz"):  # a config built directly is checked as well
+        rl.TrainConfig(hyperparams={"n_stepz": 3})
+    with pytest.raises(TypeError, match="in the config"):  # a config and loose values: ambiguous
+        rl.train(cfg, tmp_path / "x", seed=3)
+    # filter= is the deprecated spelling of layer=: it works and warns once per process
+    import dopcbf_gym.layers as layers
+
+    layers._warned.discard("resolve_config:filter")
+    with pytest.warns(DeprecationWarning, match="layer="):
+        assert rl.resolve_config(filter="robust").layer == "robust"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert rl.resolve_config(filter="cbf").layer == "cbf"
+    old = {k: v for k, v in cfg.to_dict().items() if k != "layer"} | {"filter": "docbf"}
+    assert rl.TrainConfig.from_dict(old).layer == "docbf"  # a config.yaml of an older run
     # training and evaluation seeds never meet
     top = rl.TRAIN_SEED_STRIDE * rl.MAX_TRAIN_SEED + 64
     assert top < rl.heldout_roads(1)[0]
 
 
-def test_batched_engine_is_lazy_with_a_clear_error_if_missing():
-    try:
-        import dopcbf_gym.vector  # noqa: F401
-    except ImportError:
-        with pytest.raises(RuntimeError, match="batched"):
-            rl.make_vec_env("dopcbf", 2, 0, engine="batched")
-    else:
-        venv = rl.make_vec_env("dopcbf", 2, 0, engine="batched")
-        assert venv.num_envs == 2
-        venv.close()
+def test_batched_engine_is_lazy_with_a_clear_error_if_missing(monkeypatch):
+    import subprocess
+    import sys
+
+    # lazy: building the RL API does not import the batched engine
+    code = "import sys, dopcbf_gym.agents.rl; print('dopcbf_gym.vector' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False", out.stderr
+    venv = rl.make_vec_env("dopcbf", 2, 0, engine="batched")
+    assert venv.num_envs == 2 and type(venv).__module__ == "dopcbf_gym.vector.sb3"
+    venv.close()
+    # an installation without the engine: a clear error that names the alternative
+    monkeypatch.setitem(sys.modules, "dopcbf_gym.vector", None)  # `import` now raises ImportError
+    with pytest.raises(RuntimeError, match="engine='batched'.*use engine='scalar'"):
+        rl.make_vec_env("dopcbf", 2, 0, engine="batched")
+    venv = rl.make_vec_env("dopcbf", 2, 0, engine="scalar")  # the scalar engine does not need it
+    assert venv.num_envs == 2
+    venv.close()
 
 
 # ---------------------------------------------------------------------------------------
@@ -140,7 +208,7 @@ def test_make_env_filter_inside_monitor_sees_the_shaped_reward():
     assert ch0 > 0 and ch0 == pytest.approx(ch1)  # full throttle is cut back by the filter
     assert ep1 == pytest.approx(sum1, abs=1e-4) and ep0 == pytest.approx(sum0, abs=1e-4)
     assert sum1 == pytest.approx(sum0 - 0.5 * ch0, rel=1e-9)
-    with pytest.raises(ValueError, match="filter"):
+    with pytest.raises(ValueError, match="layer"):
         rl.make_env("shield")
 
 
@@ -285,14 +353,14 @@ def test_light_imports_do_not_pull_in_torch():
 
     p = argparse.ArgumentParser()
     train.configure(p)
-    assert p.parse_args(["--filter", "robust"]).filter == "robust"
-    assert set(rl.FILTERS) == set(p._option_string_actions["--filter"].choices)
+    assert p.parse_args(["--layer", "robust"]).layer == "robust"
+    assert set(rl.FILTERS) == set(p._option_string_actions["--layer"].choices)
 
 
 def test_ctrl_c_saves_a_checkpoint_and_resume_continues_from_it(tmp_path, monkeypatch):
     run = tmp_path / "run"
     calls = {"n": 0}
-    original = rl.CheckpointAndProgressCallback._on_step
+    original = rl.RolloutCheckpointCallback._on_step
 
     def interrupt_later(self):
         calls["n"] += 1
@@ -300,23 +368,23 @@ def test_ctrl_c_saves_a_checkpoint_and_resume_continues_from_it(tmp_path, monkey
             raise KeyboardInterrupt
         return original(self)
 
-    monkeypatch.setattr(rl.CheckpointAndProgressCallback, "_on_step", interrupt_later)
-    kw = dict(filter="dopcbf", seed=0, timesteps=1024, n_envs=1, engine="scalar", checkpoint_freq=100_000,
+    monkeypatch.setattr(rl.RolloutCheckpointCallback, "_on_step", interrupt_later)
+    kw = dict(layer="dopcbf", seed=0, timesteps=1024, n_envs=1, engine="scalar", checkpoint_freq=100_000,
               overrides=TINY, progress_bar=False, tensorboard=False)  # fmt: skip
     with pytest.raises(rl.TrainingInterrupted, match="--resume") as info:
         rl.train(run_dir=run, **kw)
     assert info.value.steps == 300 and rl.latest_checkpoint(run)[1] == 300
-    monkeypatch.setattr(rl.CheckpointAndProgressCallback, "_on_step", original)
+    monkeypatch.setattr(rl.RolloutCheckpointCallback, "_on_step", original)
     res = rl.train(run_dir=run, resume=True, **kw)
     assert res.resumed_from == 300 and int(res.model.num_timesteps) >= 1024
 
 
 def test_a_misspelt_hyperparameter_fails_before_anything_is_written(tmp_path):
     with pytest.raises(ValueError, match="did you mean 'n_steps'"):
-        rl.train(filter="none", run_dir=tmp_path / "r", overrides={"n_stepz": 128}, progress_bar=False)
+        rl.train(layer="none", run_dir=tmp_path / "r", overrides={"n_stepz": 128}, progress_bar=False)
     assert not (tmp_path / "r").exists()
     with pytest.raises(ValueError, match="n_steps"):  # a bad value: PPO refuses it before config.yaml is written
-        rl.train(filter="none", run_dir=tmp_path / "r2", overrides={"n_steps": -3}, progress_bar=False)
+        rl.train(layer="none", run_dir=tmp_path / "r2", overrides={"n_steps": -3}, progress_bar=False)
     assert not (tmp_path / "r2").exists()
 
 
@@ -324,7 +392,7 @@ def test_progress_bar_total_is_the_rounded_step_count_and_the_rounding_is_stated
     # 2 envs x 256 steps per rollout: 600 steps are learnt as 1024
     assert rl.rounded_total(0, 600, 256, 2) == 1024 and rl.rounded_total(512, 512, 256, 2) == 1024
     assert rl.rounded_total(0, 20_000, 128, 64) == 24_576
-    res = rl.train(filter="none", timesteps=600, n_envs=2, run_dir=tmp_path / "r", overrides={**TINY, "n_epochs": 1},
+    res = rl.train(layer="none", timesteps=600, n_envs=2, run_dir=tmp_path / "r", overrides={**TINY, "n_epochs": 1},
                    tensorboard=False)  # fmt: skip
     err = capsys.readouterr().err
     assert res.model.num_timesteps == 1024

@@ -14,7 +14,7 @@ SHOWN = ("episodes", "collision_episodes_pct", "violation_episodes_pct", "violat
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    from dopcbf_gym.wrappers.safety_filter import LAYERS  # light: no torch
+    from dopcbf_gym.layers import LAYERS  # light: no torch
 
     parser.add_argument("run_dir", help="a run directory of `dopcbf train` (or the path of its model.zip)")
     parser.add_argument(
@@ -45,7 +45,7 @@ def _run(args: argparse.Namespace) -> int:
     from dopcbf_gym import metrics
     from dopcbf_gym.agents import rl
     from dopcbf_gym.evaluation import evaluate_batched
-    from dopcbf_gym.experiments.io import atomic_write_json
+    from dopcbf_gym.io import atomic_write_json
     from dopcbf_gym.rl_benchmark.spec import FILTER_GAINS
 
     path = Path(args.run_dir)
@@ -53,7 +53,7 @@ def _run(args: argparse.Namespace) -> int:
     policy = rl.load_policy(path)  # a clear FileNotFoundError for a wrong path
     cfg_file = run_dir / "config.yaml"
     trained = yaml.safe_load(cfg_file.read_text()) if cfg_file.exists() else {}
-    layer = trained.get("filter", "none") if args.layer == "trained" else args.layer
+    layer = rl.run_layer(run_dir) if args.layer == "trained" else args.layer
     gains = trained.get("gains") or FILTER_GAINS
     seeds = rl.heldout_roads(args.roads)
     out = {}

@@ -28,7 +28,7 @@ def heldout_seeds(n: int) -> list[int]:
 
 def train_jobs(runs_dir: Path, seeds: Sequence[int], timesteps: int | None, variants=VARIANTS) -> list[dict[str, Any]]:
     return [
-        {**v.train_kwargs(), "seed": sd, "run_dir": str(Path(runs_dir) / v.run_name(sd)), "timesteps": timesteps}
+        {"run_dir": str(Path(runs_dir) / v.run_name(sd)), "config": v.train_config(sd, timesteps)}
         for v in variants
         for sd in seeds
     ]
@@ -60,7 +60,7 @@ def make_policy(row: Row, seed: int, policies_dir: Path):
         from dopcbf_gym.agents.nominal import BatchedNominalPolicy
 
         return BatchedNominalPolicy()
-    from dopcbf_gym.evaluation import FullThrottle
+    from dopcbf_gym.agents.simple import FullThrottle
 
     return FullThrottle()
 
@@ -81,7 +81,9 @@ def _eval_task(task: dict[str, Any]) -> dict[str, Any]:
         members = [make_policy(row, train_seeds[0], Path(task["policies_dir"]))]
     t0 = time.perf_counter()
     out = []
-    scenarios = [(ld, task["seeds"], {"leader": ld}, None) for ld in task["leaders"]]
+    scenarios: list[tuple[str, list[int], dict[str, Any], dict[str, Any] | None]] = [
+        (ld, task["seeds"], {"leader": ld}, None) for ld in task["leaders"]
+    ]
     ts = three_section_road()
     scenarios.append(("three_section", [0], {"task": "paper", "road": "three_section"}, dict(ts.sections)))
     for name, seeds, env_kwargs, sections in scenarios:

@@ -2,7 +2,7 @@
 
 :func:`batched_road_study` runs one safety layer on ``n_roads`` seeded random roads at once
 with a simple nominal controller and returns per-road summaries; the timing in
-:mod:`dopcbf_gym.benchmarks` takes any such study function.
+:mod:`dopcbf_gym.perf` takes any such study function.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ def p_controller(gain: float = 0.5) -> Callable[[BatchedACC], np.ndarray]:
 
     def policy(eng: BatchedACC) -> np.ndarray:
         u = np.clip(gain * (eng.config.v_ref - eng.v), eng._u_min, eng._u_max)
-        return piecewise_accel_to_action(u, eng._u_min, eng._u_max)
+        return np.asarray(piecewise_accel_to_action(u, eng._u_min, eng._u_max))
 
     return policy
 
