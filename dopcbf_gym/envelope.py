@@ -231,7 +231,7 @@ class EnvelopeMonitor:
         bound = env.rate_bound(
             np.maximum(np.abs(v_prev), np.abs(v_new))
             if isinstance(v_new, np.ndarray)
-            else max(abs(v_prev), abs(v_new)),
+            else max(abs(float(v_prev)), abs(float(v_new))),
             g,
         )
         allowed = bound * (1.0 + RATE_REL_TOL) + RATE_ABS_TOL

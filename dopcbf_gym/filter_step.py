@@ -101,7 +101,7 @@ def observe(
     u: ArrayLike,
     v_new: ArrayLike,
     road_ok: ArrayLike,
-) -> tuple[MonitorState, ArrayLike]:
+) -> tuple[MonitorState | None, ArrayLike]:
     """After the plant moved: advance the observer with the applied ``u`` [m/s^2] and the measured
     ``v_new`` [m/s], then the envelope monitor. Returns the monitor's state and ``assumptions_hold``.
 

@@ -19,6 +19,7 @@ paper preset's.
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -46,7 +47,9 @@ METRICS = ("mean_gap", "speed_error", "rms_jerk", "min_h_true")
 
 
 def conservatism(
-    experiment: ExperimentConfig, road_sets: dict[str, list[RoadProfile]], envelope: DesignEnvelope | None = None
+    experiment: ExperimentConfig,
+    road_sets: Mapping[str, Sequence[RoadProfile]],
+    envelope: DesignEnvelope | None = None,
 ) -> list[dict[str, Any]]:
     """One row per road set and setting (:data:`SETTINGS`), JSON-ready."""
     env = DesignEnvelope.for_model(experiment.params) if envelope is None else envelope

@@ -252,25 +252,25 @@ class BatchedACC:
     @property
     def d_hat(self) -> np.ndarray:
         """The observers' estimates [m/s^2], one per row."""
-        return self.observer.d_hat
+        return np.asarray(self.observer.d_hat)  # the rows' array itself (no copy)
 
     @property
     def z(self) -> np.ndarray:
-        return self.observer.z
+        return np.asarray(self.observer.z)  # the rows' array itself (no copy)
 
     @property
     def v_obs(self) -> np.ndarray:
         """The speeds [m/s] the observers last saw."""
-        return self.observer.v
+        return np.asarray(self.observer.v)  # the rows' array itself (no copy)
 
     @property
     def error_bound(self) -> np.ndarray:
         """The observers' error bounds [m/s^2]."""
-        return self.observer.error_bound
+        return np.asarray(self.observer.error_bound)  # the rows' array itself (no copy)
 
     @property
     def theta_hat(self) -> np.ndarray:
-        return self.observer.theta_hat
+        return np.asarray(self.observer.theta_hat)  # the rows' array itself (no copy)
 
     def _project(self, u_ref, a, b, active):
         if self._qps is None:
@@ -332,7 +332,7 @@ class BatchedACC:
     def measure(self) -> tuple[np.ndarray, np.ndarray]:
         """True grade [rad] at the current positions and the true barrier ``h_true`` [m]."""
         theta = self.roads.grade(self.s)
-        return theta, true_barrier(self.D, self.v, theta, self.plant)
+        return theta, np.asarray(true_barrier(self.D, self.v, theta, self.plant))
 
     def observation(self) -> np.ndarray:
         """The env's observation (:func:`~dopcbf_gym.envs.graded_acc.acc_observation`), float32, shape ``(N, 5)``."""
