@@ -231,7 +231,10 @@ def test_certified_dopcbf_keeps_full_throttle_safe_with_every_leader():
 def test_the_papers_omega_zero_design_is_not_certified_on_the_acc_task():
     """With omega = 0 (the paper's constant-grade design) full throttle leaves the true safe set on
     some road of the acc task (observer lag on a changing grade); the certified gains do not."""
-    worst, collisions = _worst_h(CBFGains.paper(), range(200))
+    from dopcbf_gym.envelope import EnvelopeWarning
+
+    with pytest.warns(EnvelopeWarning, match="do not cover"):
+        worst, collisions = _worst_h(CBFGains.paper(), range(200))
     assert collisions == 0 and worst < 0.0
 
 
