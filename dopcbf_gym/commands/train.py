@@ -89,7 +89,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--certified",
         action="store_true",
-        help="filter gains certified for the shipped roads (CBFGains.certified(); the benchmark's)",
+        help="filter gains certified for the shipped roads (CBFGains.certified(), now the default; kept so old commands run)",
     )
     parser.add_argument(
         "--checkpoint-freq",
