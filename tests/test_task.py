@@ -14,7 +14,6 @@ from dopcbf_gym.barriers import CBFGains, true_barrier
 from dopcbf_gym.envs import GradedACCConfig, GradedACCEnv, LeaderConfig, RewardConfig, hwfet_trace
 from dopcbf_gym.envs.leaders import draw_plan, trace_plan
 from dopcbf_gym.envs.rewards import ZHU_SIGMA, headway_term, reward_terms
-from dopcbf_gym.wrappers import SafetyFilter
 
 # --- leaders ------------------------------------------------------------------------------
 
@@ -209,22 +208,18 @@ def test_road_as_pairs_is_accepted_and_a_bad_sequence_says_what_is_accepted():
 
 
 def _worst_h(gains, seeds):
-    env = SafetyFilter(GradedACCEnv(), layer="dopcbf", gains=gains, solver="closed_form")
-    worst, collisions = math.inf, 0
-    for seed in seeds:
-        env.reset(seed=seed)
-        for _ in range(1000):
-            _, _, term, _, info = env.step(np.ones(1, np.float32))
-            worst = min(worst, info["h_true"])
-            collisions += int(info["collision"])
-            if term:
-                break
-    return worst, collisions
+    """Full throttle behind DOp-CBF on the acc task, one episode per seed, on the batched engine
+    (the scalar env + SafetyFilter path, step for step: tests/test_rl_benchmark.py)."""
+    from dopcbf_gym.agents.simple import FullThrottle
+    from dopcbf_gym.evaluation import evaluate_batched
+
+    runs = evaluate_batched(FullThrottle(), seeds, "dopcbf", gains=gains)
+    return min(r["min_h_true"] for r in runs), sum(int(r["collision"]) for r in runs)
 
 
 def test_certified_dopcbf_keeps_full_throttle_safe_with_every_leader():
-    """kappa_max covers every shipped road generator: 0 violations on 200 roads x mixed leaders."""
-    worst, collisions = _worst_h(CBFGains.certified(), range(200))
+    """kappa_max covers every shipped road generator: 0 violations on 500 roads x mixed leaders."""
+    worst, collisions = _worst_h(CBFGains.certified(), range(500))
     assert collisions == 0 and worst >= 0.0
 
 
@@ -234,7 +229,7 @@ def test_the_papers_omega_zero_design_is_not_certified_on_the_acc_task():
     from dopcbf_gym.envelope import EnvelopeWarning
 
     with pytest.warns(EnvelopeWarning, match="do not cover"):
-        worst, collisions = _worst_h(CBFGains.paper(), range(200))
+        worst, collisions = _worst_h(CBFGains.paper(), range(500))
     assert collisions == 0 and worst < 0.0
 
 
