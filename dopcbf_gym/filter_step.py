@@ -14,18 +14,88 @@ only fixes their order. Floats or arrays with a leading batch axis throughout.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import NamedTuple
+from dataclasses import replace
+from typing import Any, NamedTuple
 
 import numpy as np
 
-from dopcbf_gym.barriers import ACCBarrier, BarrierTerms, more_restrictive
-from dopcbf_gym.envelope import EnvelopeMonitor, MonitorState
-from dopcbf_gym.model import ArrayLike
+from dopcbf_gym import _validate as V
+from dopcbf_gym.barriers import ACCBarrier, BarrierTerms, CBFGains, more_restrictive
+from dopcbf_gym.envelope import (
+    FALLBACK_LAYERS,
+    DesignEnvelope,
+    EnvelopeMonitor,
+    MonitorState,
+    resolve_gains,
+    warn_if_uncertified,
+)
+from dopcbf_gym.model import ACCModel, ArrayLike
 from dopcbf_gym.observer import RoadGradeObserver
 from dopcbf_gym.qp import project_1d
 
 #: ``project(u_ref, a, b) -> (u, feasible, solve_time [s])``: the filter's QP
 Projector = Callable[[ArrayLike, ArrayLike, ArrayLike], tuple[ArrayLike, ArrayLike, float]]
+
+
+class FilterParts(NamedTuple):
+    """One filter's fixed parts, built once by :func:`build_filter` (the wrapper and the engine alike)."""
+
+    envelope: DesignEnvelope
+    model: ACCModel  # the filter's model, with the envelope's theta_max
+    gains: CBFGains
+    certified: bool  # the gains cover the envelope
+    barrier: ACCBarrier
+    fallback: str | None
+    fallback_barrier: ACCBarrier | None
+    observer: RoadGradeObserver
+    monitor: EnvelopeMonitor
+
+
+def build_filter(
+    layer: str,
+    model: ACCModel,
+    gains: CBFGains | dict[str, Any] | str | None,
+    envelope: DesignEnvelope | dict[str, Any] | None,
+    fallback: str | None,
+    dt: float,
+    discretization: str = "exact",
+    who: str = "SafetyFilter",
+    warn: bool = True,
+) -> FilterParts:
+    """Validate and build a filter's parts: the envelope (default: the model's ``theta_max``; its
+    ``theta_max`` is the grade the barriers plan for), the gains (:func:`resolve_gains`; a warning
+    when they do not cover the envelope, unless ``warn=False``), the layer's and the fallback's
+    barriers, the observer and the envelope monitor."""
+    if not isinstance(model, ACCModel):
+        raise TypeError(f"model must be an ACCModel, got {type(model).__name__}")
+    env = V.from_mapping(DesignEnvelope, DesignEnvelope.for_model(model) if envelope is None else envelope, "envelope")
+    env.check_grip(model.params)
+    if env.theta_max != model.params.theta_max:
+        model = ACCModel(replace(model.params, theta_max=env.theta_max))
+    g = model.params.g
+    gains = resolve_gains(gains, env, g)
+    certified = warn_if_uncertified(gains, env, g, who, stacklevel=4) if warn else True
+    fallback = None if fallback is None else V.choice("fallback", fallback, FALLBACK_LAYERS)
+    observer = RoadGradeObserver(
+        model, gains.observer_gain, dt, omega=gains.omega, discretization=discretization, kappa_max=gains.kappa_max
+    )
+    return FilterParts(
+        env,
+        model,
+        gains,
+        certified,
+        ACCBarrier("dopcbf" if layer == "none" else layer, model, gains),
+        fallback,
+        None if fallback is None else ACCBarrier(fallback, model, gains),
+        observer,
+        EnvelopeMonitor(env, model, dt, gains.observer_gain),
+    )
+
+
+def initial_hold(envelope: DesignEnvelope, road_ok: ArrayLike, v0: ArrayLike) -> ArrayLike:
+    """``assumptions_hold`` at a reset: the declared road is inside and the speed ``v0`` [m/s] in range."""
+    speed_ok = (v0 >= envelope.v_min) & (v0 <= envelope.v_max)
+    return road_ok & speed_ok if isinstance(speed_ok, np.ndarray) else bool(road_ok) and bool(speed_ok)
 
 
 class Decision(NamedTuple):
@@ -117,4 +187,4 @@ def observe(
     return mon, bool(flags.hold) and bool(road_ok)
 
 
-__all__ = ["Decision", "Projector", "closed_form", "decide", "observe"]
+__all__ = ["Decision", "FilterParts", "Projector", "build_filter", "closed_form", "decide", "initial_hold", "observe"]

@@ -73,19 +73,7 @@ def read_jsonl(path: str | os.PathLike) -> list[dict[str, Any]]:
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     """Write ``text`` to ``path`` via a temporary file in the same directory and ``os.replace``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600 files; results are meant to be shared
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    return atomic_save(lambda tmp: Path(tmp).write_text(text, encoding="utf-8", newline=""), path, suffix=".tmp")
 
 
 def atomic_save(save: Callable[[str], Any], path: str | os.PathLike, suffix: str = "") -> Path:
@@ -111,14 +99,7 @@ def atomic_save(save: Callable[[str], Any], path: str | os.PathLike, suffix: str
 
 def atomic_save_figure(fig: Any, path: str | os.PathLike, dpi: int = 110) -> Path:
     """Save a matplotlib figure as PNG via a temporary file in the same directory and ``os.replace``."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    try:
-        fig.savefig(tmp, dpi=dpi)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
+    return atomic_save(lambda tmp: fig.savefig(tmp, dpi=dpi, format="png"), path, suffix=".png")
 
 
 def check_markers(path: str | os.PathLike, start: str, end: str) -> Path:

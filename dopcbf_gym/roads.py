@@ -362,7 +362,6 @@ class RoadBatch:
         flat_th = np.concatenate(grades)
         row = np.repeat(np.arange(self.n), lens)
         self._r_keys = row * span + (flat_s - base)
-        self._r_base, self._r_span = base, span
         self._r_first = np.array([k[0] for k in knots])
         self._r_last = np.array([k[-1] for k in knots])
         self._r_lo = start

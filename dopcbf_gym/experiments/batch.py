@@ -120,4 +120,11 @@ def simulate_batch(
     return out
 
 
-__all__ = ["CORE", "EXTRA", "simulate_batch"]
+def summarize_batch(cfg: ExperimentConfig, roads: Sequence[RoadProfile] | RoadBatch, gains: CBFGains | None = None):
+    """:func:`simulate_batch` then :func:`~dopcbf_gym.metrics.summarize` of each road (the study's summaries)."""
+    from dopcbf_gym.metrics import summarize
+
+    return [summarize(tr, cfg.warmup_s, g=cfg.params.g) for tr in simulate_batch(cfg, roads, gains=gains)]
+
+
+__all__ = ["CORE", "EXTRA", "simulate_batch", "summarize_batch"]

@@ -20,14 +20,15 @@ batched study drives the paper's constant one).
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
 from dopcbf_gym.envelope import DesignEnvelope, preset_gains
-from dopcbf_gym.experiments.batch import simulate_batch
+from dopcbf_gym.experiments.batch import summarize_batch
 from dopcbf_gym.experiments.runner import ExperimentConfig
-from dopcbf_gym.metrics import improvement_pct, summarize
+from dopcbf_gym.metrics import improvement_pct
 from dopcbf_gym.roads import RoadProfile
 
 #: leader scenario -> (leader speed, v_ref) [m/s]
@@ -65,12 +66,11 @@ def ablation(
         leader, sigma, gname, p = point["leader"], point["sigma"], point["gains"], point["clf_p"]
         v_lead, v_ref = LEADERS[leader]
         gains = preset_gains(gname, env, base=experiment.gains.replace(sigma=sigma), g=experiment.params.g)
-        clf = experiment.clf.__class__(v_ref=v_ref, gamma=experiment.clf.gamma, p=p)
+        clf = replace(experiment.clf, v_ref=v_ref, p=p)
         rms = {}
         for layer in ("docbf", "dopcbf"):
             exp = experiment.replace(layer=layer, clf=clf, leader_speed=v_lead, initial_speed=v_lead)
-            trajs = simulate_batch(exp, roads, gains=gains)
-            rms[layer] = np.array([summarize(tr, exp.warmup_s, g=exp.params.g)["rms_jerk"] for tr in trajs])
+            rms[layer] = np.array([s["rms_jerk"] for s in summarize_batch(exp, roads, gains)])
         imp = improvement_pct(rms["docbf"], rms["dopcbf"])
         rows.append(
             {

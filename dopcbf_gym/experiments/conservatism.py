@@ -25,9 +25,8 @@ from typing import Any
 import numpy as np
 
 from dopcbf_gym.envelope import DesignEnvelope, preset_gains
-from dopcbf_gym.experiments.batch import simulate_batch
+from dopcbf_gym.experiments.batch import summarize_batch
 from dopcbf_gym.experiments.runner import ExperimentConfig
-from dopcbf_gym.metrics import summarize
 from dopcbf_gym.roads import RoadProfile
 
 #: setting -> (layer, gain preset)
@@ -59,8 +58,7 @@ def conservatism(
         for name, (layer, preset) in SETTINGS.items():
             gains = preset_gains(preset, env, base=experiment.gains, g=experiment.params.g)
             exp = experiment.replace(layer=layer)
-            trajs = simulate_batch(exp, roads, gains=gains)
-            sums = [summarize(tr, exp.warmup_s, g=exp.params.g) for tr in trajs]
+            sums = summarize_batch(exp, roads, gains)
             row: dict[str, Any] = {"roads": set_name, "n_roads": len(roads), "setting": name}
             for m in ("mean_gap", "speed_error", "rms_jerk"):
                 row[m] = float(np.nanmean([s[m] for s in sums]))
@@ -94,7 +92,7 @@ def figure(rows: list[dict[str, Any]], path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from dopcbf_gym.experiments.io import atomic_save_figure
+    from dopcbf_gym.io import atomic_save_figure
 
     sets = list(dict.fromkeys(r["roads"] for r in rows))
     names = list(SETTINGS)

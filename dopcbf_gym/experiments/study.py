@@ -22,10 +22,9 @@ import numpy as np
 
 from dopcbf_gym import _validate as V
 from dopcbf_gym.barriers import BARRIER_KINDS, CBFGains
-from dopcbf_gym.experiments.batch import simulate_batch
+from dopcbf_gym.experiments.batch import summarize_batch
 from dopcbf_gym.experiments.runner import PRESETS, ExperimentConfig, effective_gains
 from dopcbf_gym.io import atomic_write_json, fingerprint, jsonable
-from dopcbf_gym.metrics import summarize
 from dopcbf_gym.parallel import map_jobs
 from dopcbf_gym.roads import KnotRoad, random_road
 
@@ -118,8 +117,7 @@ def run_chunk(cfg: StudyConfig, lo: int, hi: int, gains: CBFGains) -> dict[str, 
     per_layer = {}
     for layer in cfg.layers:
         exp = cfg.experiment.replace(layer=layer)
-        trajs = simulate_batch(exp, roads, gains=gains)
-        per_layer[layer] = [{k: summarize(tr, exp.warmup_s, g=exp.params.g)[k] for k in KEEP} for tr in trajs]
+        per_layer[layer] = [{k: s[k] for k in KEEP} for s in summarize_batch(exp, roads, gains)]
     return {"lo": lo, "hi": hi, "omega": gains.omega, "kappa_max": gains.kappa_max, "results": jsonable(per_layer)}
 
 

@@ -16,22 +16,20 @@ observer, compute reward, cost and ``h_true``.
 
 from __future__ import annotations
 
-from dataclasses import replace
 from typing import NamedTuple
 
 import numpy as np
 
 from dopcbf_gym import _validate as V
-from dopcbf_gym.barriers import ACCBarrier, CBFGains, true_barrier
-from dopcbf_gym.envelope import FALLBACK_LAYERS, DesignEnvelope, EnvelopeMonitor, resolve_gains, warn_if_uncertified
+from dopcbf_gym.barriers import CBFGains, true_barrier
+from dopcbf_gym.envelope import DesignEnvelope
 from dopcbf_gym.envs.graded_acc import GradedACCConfig, acc_observation
 from dopcbf_gym.envs.leaders import SWITCH_TOL_S, LeaderPlan, leader_speed_limit
 from dopcbf_gym.envs.rewards import reward_terms
-from dopcbf_gym.filter_step import decide, observe
+from dopcbf_gym.filter_step import build_filter, decide, initial_hold, observe
 from dopcbf_gym.interface import piecewise_accel_to_action, piecewise_action_to_accel
 from dopcbf_gym.layers import LAYERS
 from dopcbf_gym.model import ACCModel
-from dopcbf_gym.observer import RoadGradeObserver
 from dopcbf_gym.qp import SOLVERS, ScalarFilterQP, project_1d
 from dopcbf_gym.roads import RoadBatch, RoadProfile
 
@@ -106,21 +104,14 @@ class BatchedACC:
         self.plant = ACCModel(cfg.params)
         self._u_min, self._u_max = float(cfg.params.u_min), float(cfg.params.u_max)
         self.reward_config = cfg.reward.resolve(self._u_min, self._u_max, cfg.dt)
-        self.layer = None if layer is None else V.choice("filter", layer, FILTERS)
+        self.layer = None if layer is None else V.choice("layer", layer, FILTERS)
         self.solver = V.choice("solver", solver, SOLVERS)
-        fm = self.plant if model is None else model
-        if not isinstance(fm, ACCModel):
-            raise TypeError(f"model must be an ACCModel, got {type(fm).__name__}")
-        self.envelope = V.from_mapping(DesignEnvelope, DesignEnvelope.for_model(fm) if envelope is None else envelope)
-        self.envelope.check_grip(fm.params)
-        if self.envelope.theta_max != fm.params.theta_max:  # the envelope's grade is the one planned for
-            fm = ACCModel(replace(fm.params, theta_max=self.envelope.theta_max))
-        self.filter_model = fm
-        self.gains = resolve_gains(gains, self.envelope, fm.params.g)
-        self.certified = (
-            warn_if_uncertified(self.gains, self.envelope, fm.params.g, "BatchedACC") if layer is not None else True
-        )
-        self.fallback = None if fallback is None else V.choice("fallback", fallback, FALLBACK_LAYERS)
+        parts = build_filter(
+            "dopcbf" if layer is None else self.layer, self.plant if model is None else model, gains, envelope,
+            fallback, cfg.dt, observer_discretization, "BatchedACC", warn=layer is not None,
+        )  # fmt: skip
+        self.envelope, self.filter_model, self.gains, self.certified = parts[:4]
+        self.barrier, self.fallback, self.fallback_barrier, self.observer, self.monitor = parts[4:]
         self.declared_roads = bool(declared_roads)
         self.intervention_penalty = V.nonnegative("intervention_penalty", intervention_penalty)
         self.intervention_tol = V.nonnegative("intervention_tol", intervention_tol)
@@ -134,22 +125,9 @@ class BatchedACC:
         self._lead_max = np.full(self.n, np.inf)
         self._rows = np.arange(self.n)
         if self.layer is not None:
-            self.barrier = ACCBarrier("dopcbf" if self.layer == "none" else self.layer, self.filter_model, self.gains)
-            self.fallback_barrier = (
-                None if self.fallback is None else ACCBarrier(self.fallback, self.filter_model, self.gains)
-            )
-            self.monitor = EnvelopeMonitor(self.envelope, self.filter_model, cfg.dt, self.gains.observer_gain)
             self.mon = self.monitor.initial(self.n)
             self.road_ok = np.ones(self.n, dtype=bool)
             self.hold = np.ones(self.n, dtype=bool)
-            self.observer = RoadGradeObserver(
-                self.filter_model,
-                self.gains.observer_gain,
-                cfg.dt,
-                omega=self.gains.omega,
-                discretization=observer_discretization,
-                kappa_max=self.gains.kappa_max,
-            )
             self.observer.reset(z.copy())
             self._qps = (
                 [ScalarFilterQP(self._u_min, self._u_max, solver="osqp") for _ in range(self.n)]
@@ -206,8 +184,7 @@ class BatchedACC:
             if self.declared_roads:
                 self.road_ok[index] = [not self.envelope.road_violations(*r.bounds()) for r in roads]
             self.hold = self.hold.copy()
-            v0 = self.v[index]
-            self.hold[index] = self.road_ok[index] & (v0 >= self.envelope.v_min) & (v0 <= self.envelope.v_max)
+            self.hold[index] = initial_hold(self.envelope, self.road_ok[index], self.v[index])
             if self._qps is not None:
                 for i in index:
                     self._qps[i].reset()
@@ -255,22 +232,13 @@ class BatchedACC:
         return np.asarray(self.observer.d_hat)  # the rows' array itself (no copy)
 
     @property
-    def z(self) -> np.ndarray:
-        return np.asarray(self.observer.z)  # the rows' array itself (no copy)
-
-    @property
-    def v_obs(self) -> np.ndarray:
-        """The speeds [m/s] the observers last saw."""
-        return np.asarray(self.observer.v)  # the rows' array itself (no copy)
-
-    @property
     def error_bound(self) -> np.ndarray:
         """The observers' error bounds [m/s^2]."""
         return np.asarray(self.observer.error_bound)  # the rows' array itself (no copy)
 
     @property
     def theta_hat(self) -> np.ndarray:
-        return np.asarray(self.observer.theta_hat)  # the rows' array itself (no copy)
+        return np.asarray(self.observer.theta_hat)
 
     def _project(self, u_ref, a, b, active):
         if self._qps is None:

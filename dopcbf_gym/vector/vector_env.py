@@ -68,7 +68,8 @@ class GradedACCVectorEnv(VectorEnv):
     `u` [m/s^2], `jerk` [m/s^3], `headway` [s], `leader`, `reward_terms` {`efficiency`, `jerk`, `collision`, `alive`}; with a filter
     `safety_filter` {`layer`, `action_agent` (N, 1), `action_applied` (N, 1), `u_agent`,
     `u_applied` [m/s^2], `intervened`, `feasible`, `h` [m], `iota`, `d_hat` [m/s^2],
-    `theta_hat` [rad], `error_bound` [m/s^2], `solve_time` (NaN: not timed)}. On a row's reset step the agent/applied actions,
+    `theta_hat` [rad], `error_bound` [m/s^2], `solve_time` (NaN: not timed), `active_layer`,
+    `assumptions_hold`, `road_in_envelope`, `disturbance_rate` [m/s^3], `certified`}. On a row's reset step the agent/applied actions,
     `h` and `iota` are NaN (the scalar wrapper reports None/NaN there).
     """
 

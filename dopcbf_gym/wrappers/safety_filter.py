@@ -4,27 +4,21 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import replace
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
 from dopcbf_gym import _validate as V
-from dopcbf_gym.barriers import ACCBarrier, CBFGains
+from dopcbf_gym.barriers import CBFGains
 from dopcbf_gym.envelope import (
-    FALLBACK_LAYERS,
     DesignEnvelope,
-    EnvelopeMonitor,
     EnvelopeWarning,
-    resolve_gains,
-    warn_if_uncertified,
 )
-from dopcbf_gym.filter_step import decide, observe
+from dopcbf_gym.filter_step import build_filter, decide, initial_hold, observe
 from dopcbf_gym.interface import DeclaresRoad, SafetyInterface
 from dopcbf_gym.layers import LAYERS  # the one vocabulary of safety layers
 from dopcbf_gym.model import ACCModel
-from dopcbf_gym.observer import RoadGradeObserver
 from dopcbf_gym.qp import SOLVERS, ScalarFilterQP
 
 
@@ -107,37 +101,16 @@ class SafetyFilter(gym.Wrapper):
             )
         self.iface = iface
         self.layer = V.choice("layer", layer, LAYERS)
-        self.fallback = None if fallback is None else V.choice("fallback", fallback, FALLBACK_LAYERS)
-        model = iface.acc_model if model is None else model
-        if not isinstance(model, ACCModel):
-            raise TypeError(f"model must be an ACCModel, got {type(model).__name__}")
-        if envelope is None:
-            envelope = DesignEnvelope.for_model(model)
-        self.envelope = V.from_mapping(DesignEnvelope, envelope, "envelope")
-        self.envelope.check_grip(model.params)
-        if self.envelope.theta_max != model.params.theta_max:  # the envelope's grade is the one planned for
-            model = ACCModel(replace(model.params, theta_max=self.envelope.theta_max))
-        self.filter_model = model
-        g = model.params.g
-        self.gains = resolve_gains(gains, self.envelope, g)
-        self.certified = warn_if_uncertified(self.gains, self.envelope, g, "SafetyFilter")
+        parts = build_filter(
+            self.layer, iface.acc_model if model is None else model, gains, envelope, fallback,
+            iface.control_period, observer_discretization, "SafetyFilter",
+        )  # fmt: skip
+        self.envelope, self.filter_model, self.gains, self.certified = parts[:4]
+        self.barrier, self.fallback, self.fallback_barrier, self.observer, self.monitor = parts[4:]
         self.solver = V.choice("solver", solver, SOLVERS)
         self.intervention_penalty = V.nonnegative("intervention_penalty", intervention_penalty)
         self.intervention_tol = V.nonnegative("intervention_tol", intervention_tol)
         self.timing = bool(timing)
-        self.barrier = ACCBarrier("dopcbf" if self.layer == "none" else self.layer, self.filter_model, self.gains)
-        self.fallback_barrier = (
-            None if self.fallback is None else ACCBarrier(self.fallback, self.filter_model, self.gains)
-        )
-        self.observer = RoadGradeObserver(
-            self.filter_model,
-            self.gains.observer_gain,
-            iface.control_period,
-            omega=self.gains.omega,
-            discretization=observer_discretization,
-            kappa_max=self.gains.kappa_max,
-        )
-        self.monitor = EnvelopeMonitor(self.envelope, self.filter_model, iface.control_period, self.gains.observer_gain)
         # the plant's true input bounds (the agent's action space maps onto them)
         pm = iface.acc_model.params
         self.qp = ScalarFilterQP(float(pm.u_min), float(pm.u_max), solver=self.solver)
@@ -160,7 +133,7 @@ class SafetyFilter(gym.Wrapper):
         self._needs_reset = False
         self._mon = self.monitor.initial()
         self._road_ok = self._check_road()
-        self._hold = self._road_ok and self.envelope.v_min <= v <= self.envelope.v_max
+        self._hold = initial_hold(self.envelope, self._road_ok, v)
         info["safety_filter"] = self._filter_info(None, None, 0.0, 0.0, False, True, None, 0.0, self.layer)
         self.env.unwrapped.render_filter_state = info["safety_filter"]  # what the env's frame shows
         return obs, info
