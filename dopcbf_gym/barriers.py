@@ -29,14 +29,12 @@ Every function works on floats or on numpy arrays with a leading batch axis.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
-import numpy as np
-
 from dopcbf_gym import _validate as V
-from dopcbf_gym.model import ACCModel, ArrayLike
+from dopcbf_gym._jit import absolute, clip, jitable, sin, where
+from dopcbf_gym.model import ACCModel, ArrayLike, drag_accel
 
 BARRIER_KINDS = ("cbf", "docbf", "dopcbf", "robust")
 #: the largest grade rate [rad/m] of the road generators the package ships (the three-section road)
@@ -109,14 +107,18 @@ class CBFGains:
 
     def omega_at(self, v: ArrayLike, g: float = 9.81) -> ArrayLike:
         """The disturbance-rate bound ``omega + g kappa_max |v|`` [m/s^3] at speed ``v`` [m/s]."""
-        if self.kappa_max == 0.0:
-            return self.omega + 0.0 * v if isinstance(v, np.ndarray) else self.omega
-        return self.omega + g * self.kappa_max * (np.abs(v) if isinstance(v, np.ndarray) else abs(v))
+        return self.omega + g * self.kappa_max * absolute(v)
 
     def replace(self, **changes) -> CBFGains:
         from dataclasses import replace
 
         return replace(self, **changes)
+
+
+@jitable
+def iota_value(b_err, sigma: float, alpha_d: float, alpha: float, nu: float, omega):
+    """``b^2 / (4 sigma (alpha_d - alpha/2)) + sigma omega^2 / (2 nu)`` (the formula of :func:`iota_term`)."""
+    return b_err * b_err / (4.0 * sigma * (alpha_d - 0.5 * alpha)) + sigma * omega * omega / (2.0 * nu)
 
 
 def iota_term(b_err: ArrayLike, gains: CBFGains, omega: ArrayLike | None = None) -> ArrayLike:
@@ -126,10 +128,10 @@ def iota_term(b_err: ArrayLike, gains: CBFGains, omega: ArrayLike | None = None)
     a vector one); ``omega`` [m/s^3]: the disturbance-rate bound now (default ``gains.omega``).
     """
     g = gains
-    om = g.omega if omega is None else omega
-    return b_err * b_err / (4.0 * g.sigma * (g.alpha_d - 0.5 * g.alpha)) + g.sigma * om * om / (2.0 * g.nu)
+    return iota_value(b_err, g.sigma, g.alpha_d, g.alpha, g.nu, g.omega if omega is None else omega)
 
 
+@jitable
 def dop_cbf_constraint(h, lf_h, lg1_h, lg2_h, d_hat, iota, alpha):
     """The condition as ``A u >= b``: returns ``(A, b)`` with ``A = Lg1 h``.
 
@@ -152,6 +154,7 @@ class BarrierTerms(NamedTuple):
     b: ArrayLike  # [m/s]
 
 
+@jitable
 def more_restrictive(t1: BarrierTerms, t2: BarrierTerms) -> BarrierTerms:
     """Of two ACC barriers' rows ``a u >= b``, the one whose half-line lies inside the other's.
 
@@ -160,26 +163,66 @@ def more_restrictive(t1: BarrierTerms, t2: BarrierTerms) -> BarrierTerms:
     Floats or arrays (row by row). A fallback layer is applied this way, on top of the
     layer, so that switching to it never allows what the layer forbids.
     """
-    if isinstance(t1.a, np.ndarray) or isinstance(t2.a, np.ndarray):
-        first = t1.b / t1.a <= t2.b / t2.a
-        return BarrierTerms(*(np.where(first, x, y) for x, y in zip(t1, t2, strict=True)))
-    return t1 if t1.b / t1.a <= t2.b / t2.a else t2
+    first = t1.b / t1.a <= t2.b / t2.a
+    return BarrierTerms(
+        where(first, t1.h, t2.h), where(first, t1.dh_dD, t2.dh_dD), where(first, t1.dh_dv, t2.dh_dv),
+        where(first, t1.delta, t2.delta), where(first, t1.ddelta_dd, t2.ddelta_dd), where(first, t1.iota, t2.iota),
+        where(first, t1.d_used, t2.d_used), where(first, t1.a, t2.a), where(first, t1.b, t2.b),
+    )  # fmt: skip
 
 
-def _clip(x: ArrayLike, lo: float, hi: float) -> ArrayLike:
-    if isinstance(x, np.ndarray):
-        return np.clip(x, lo, hi)
-    return min(max(x, lo), hi)
+@jitable
+def true_barrier_value(D, v, theta, reaction_time: float, mu: float, g: float):
+    """``h = D - T v - v^2 / (2 g (mu + sin theta))`` [m] (the formula of :func:`true_barrier`)."""
+    return D - reaction_time * v - v * v / (2.0 * (mu * g + g * sin(theta)))
 
 
 def true_barrier(D: ArrayLike, v: ArrayLike, theta: ArrayLike, model: ACCModel) -> ArrayLike:
     """Ground truth ``h = D - T v - v^2 / (2 g (mu + sin theta))`` [m] with the true grade."""
     p = model.params
-    return D - p.reaction_time * v - v * v / (2.0 * (p.mu * p.g + p.g * _sin(theta)))
+    return true_barrier_value(D, v, theta, p.reaction_time, p.mu, p.g)
 
 
-def _sin(x):
-    return np.sin(x) if isinstance(x, np.ndarray) else math.sin(x)
+#: the layers' codes in the compiled kernel (:func:`barrier_row`'s ``kind``)
+KIND_CODES = {"cbf": 0, "docbf": 1, "dopcbf": 2, "robust": 3}
+_CBF, _DOCBF, _DOPCBF, _ROBUST = 0, 1, 2, 3
+
+
+@jitable
+def barrier_row(kind: int, D, v, v_lead, d_hat, reaction_time: float, mu_g: float, d_max: float,
+                drag_per_mass: float, alpha: float, sigma: float, nu: float, alpha_d: float, omega: float,
+                g_kappa: float, observer_gain: float) -> BarrierTerms:  # fmt: skip
+    """One ACC barrier's terms (``kind``: :data:`KIND_CODES`) at ``(D, v, v_lead)`` and ``d_hat``.
+
+    ``mu_g = mu g``, ``d_max = g sin(theta_max)`` [m/s^2], ``drag_per_mass = c / M``; the gains as
+    :class:`CBFGains` with ``g_kappa = g kappa_max`` [m/s^3 per m/s]. :meth:`ACCBarrier.terms` is
+    this formula with the barrier's parameters.
+    """
+    if kind == _DOPCBF:
+        d_par = clip(d_hat, -d_max, d_max)
+    elif kind == _CBF:
+        d_par = 0.0 * d_hat
+    else:
+        d_par = d_max + 0.0 * d_hat
+    denom = mu_g - d_par
+    delta = -v * v / (2.0 * denom)
+    h = D - reaction_time * v + delta
+    dh_dv = -reaction_time - v / denom
+    dh_dD = 1.0
+    if kind == _DOPCBF:
+        ddelta_dd = -v * v / (2.0 * denom * denom)
+    else:
+        ddelta_dd = 0.0 * v
+    if kind == _CBF:
+        d_used, iota = 0.0 * v, 0.0 * v
+    elif kind == _ROBUST:
+        d_used, iota = d_max + 0.0 * v, 0.0 * v  # dh/dv < 0: the worst d is +d_max
+    else:
+        d_used = d_hat + 0.0 * v
+        iota = iota_value(dh_dv + ddelta_dd * observer_gain, sigma, alpha_d, alpha, nu, omega + g_kappa * absolute(v))
+    lf_h = dh_dD * (v_lead - v) + dh_dv * drag_accel(v, drag_per_mass)
+    a, b = dop_cbf_constraint(h, lf_h, dh_dv, dh_dv, d_used, iota, alpha)
+    return BarrierTerms(h, dh_dD, dh_dv, delta, ddelta_dd, iota, d_used, a, b)
 
 
 class ACCBarrier:
@@ -200,32 +243,17 @@ class ACCBarrier:
         p = model.params
         self._d_max = p.d_max
         self.uses_observer = self.kind in ("docbf", "dopcbf")
+        self.code = KIND_CODES[self.kind]
 
     def terms(self, D: ArrayLike, v: ArrayLike, v_lead: ArrayLike, d_hat: ArrayLike) -> BarrierTerms:
+        return barrier_row(self.code, D, v, v_lead, d_hat, *self.constants)
+
+    @property
+    def constants(self) -> tuple[float, ...]:
+        """:func:`barrier_row`'s parameters after ``d_hat``, from the model and the gains."""
         p, g = self.model.params, self.gains
-        kind = self.kind
-        if kind == "dopcbf":
-            d_par = _clip(d_hat, -self._d_max, self._d_max)
-        elif kind == "cbf":
-            d_par = 0.0
-        else:
-            d_par = self._d_max
-        denom = p.mu * p.g - d_par
-        delta = -v * v / (2.0 * denom)
-        h = D - p.reaction_time * v + delta
-        dh_dv = -p.reaction_time - v / denom
-        dh_dD = 1.0
-        ddelta_dd = -v * v / (2.0 * denom * denom) if kind == "dopcbf" else 0.0 * v
-        if kind == "cbf":
-            d_used, iota = 0.0 * v, 0.0 * v
-        elif kind == "robust":
-            d_used, iota = self._d_max + 0.0 * v, 0.0 * v  # dh/dv < 0: the worst d is +d_max
-        else:
-            d_used = d_hat
-            iota = iota_term(dh_dv + ddelta_dd * g.observer_gain, g, g.omega_at(v, p.g))
-        lf_h = dh_dD * (v_lead - v) + dh_dv * self.model.f_v(v)
-        a, b = dop_cbf_constraint(h, lf_h, dh_dv, dh_dv, d_used, iota, g.alpha)
-        return BarrierTerms(h, dh_dD, dh_dv, delta, ddelta_dd, iota, d_used, a, b)
+        return (p.reaction_time, p.mu * p.g, self._d_max, p.drag / p.mass, g.alpha, g.sigma, g.nu, g.alpha_d,
+                g.omega, p.g * g.kappa_max, g.observer_gain)  # fmt: skip
 
     def __repr__(self) -> str:
         return f"ACCBarrier(kind={self.kind!r}, gains={self.gains})"

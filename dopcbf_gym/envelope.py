@@ -32,8 +32,9 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from dopcbf_gym import _validate as V
+from dopcbf_gym._jit import absolute, isfinite, jitable, logical_not, maximum, where
 from dopcbf_gym.barriers import KAPPA_MAX_SHIPPED_ROADS, CBFGains
-from dopcbf_gym.model import ACCModel, ArrayLike, VehicleParams
+from dopcbf_gym.model import ACCModel, ArrayLike, VehicleParams, drag_accel
 
 #: named gain presets (``gains=`` of the filter): the first is the default
 GAIN_PRESETS = ("certified", "certified_constant", "paper")
@@ -224,39 +225,33 @@ class EnvelopeMonitor:
     def step(
         self, state: MonitorState, v_prev: ArrayLike, v_new: ArrayLike, u: ArrayLike
     ) -> tuple[MonitorState, MonitorFlags]:
-        env, m, dt = self.envelope, self.model, self.dt
-        g = m.params.g
-        d_meas = (v_new - v_prev) / dt - u - 0.5 * (m.f_v(v_prev) + m.f_v(v_new))
-        rate = np.abs(d_meas - state.d_meas) / dt if isinstance(d_meas, np.ndarray) else abs(d_meas - state.d_meas) / dt
-        bound = env.rate_bound(
-            np.maximum(np.abs(v_prev), np.abs(v_new))
-            if isinstance(v_new, np.ndarray)
-            else max(abs(float(v_prev)), abs(float(v_new))),
-            g,
-        )
-        allowed = bound * (1.0 + RATE_REL_TOL) + RATE_ABS_TOL
-        if isinstance(v_new, np.ndarray) or isinstance(d_meas, np.ndarray):
-            moving = (np.asarray(v_new) > 0.0) & (np.asarray(v_prev) > 0.0)
-            known = moving & np.isfinite(rate)
-            over = np.where(known, np.maximum(rate - allowed, 0.0), 0.0)
-            excess = self.rho * state.excess + over * dt
-            grade_ok = ~moving | (np.abs(d_meas) <= self.d_max + GRADE_ABS_TOL)
-            d_keep = np.where(moving, d_meas, np.nan)
-            speed_ok = (v_new >= env.v_min) & (v_new <= env.v_max)
-            rate_ok = excess <= EXCESS_TOL
-            rate_out = np.where(known, rate, np.nan)
-            return MonitorState(d_keep, excess, rate_out), MonitorFlags(
-                rate_ok & speed_ok & grade_ok, rate_ok, speed_ok, grade_ok
-            )
-        moving = v_new > 0.0 and v_prev > 0.0
-        known = moving and math.isfinite(rate)
-        over = max(rate - allowed, 0.0) if known else 0.0
-        excess = self.rho * state.excess + over * dt
-        grade_ok = (not moving) or abs(d_meas) <= self.d_max + GRADE_ABS_TOL
-        speed_ok = env.v_min <= v_new <= env.v_max
-        rate_ok = excess <= EXCESS_TOL
-        new = MonitorState(d_meas if moving else math.nan, excess, rate if known else math.nan)
-        return new, MonitorFlags(rate_ok and speed_ok and grade_ok, rate_ok, speed_ok, grade_ok)
+        return monitor_update(state, v_prev, v_new, u, *self.constants)
+
+    @property
+    def constants(self) -> tuple[float, ...]:
+        """:func:`monitor_update`'s parameters after ``u``."""
+        env, p = self.envelope, self.model.params
+        return (self.dt, p.drag / p.mass, self.rho, self.d_max, p.g * env.kappa_max, env.v_min, env.v_max)
+
+
+@jitable
+def monitor_update(state: MonitorState, v_prev, v_new, u, dt: float, drag_per_mass: float, rho: float,
+                   d_max: float, g_kappa: float, v_min: float, v_max: float) -> tuple[MonitorState, MonitorFlags]:  # fmt: skip
+    """One period of :class:`EnvelopeMonitor` (its formula; floats or rows): ``rho = exp(-l dt)``,
+    ``d_max = g sin(theta_max)`` [m/s^2], ``g_kappa = g kappa_max`` and the envelope's speed range."""
+    d_meas = (v_new - v_prev) / dt - u - 0.5 * (drag_accel(v_prev, drag_per_mass) + drag_accel(v_new, drag_per_mass))
+    rate = absolute(d_meas - state.d_meas) / dt
+    bound = g_kappa * maximum(absolute(v_prev), absolute(v_new))
+    allowed = bound * (1.0 + RATE_REL_TOL) + RATE_ABS_TOL
+    moving = (v_new > 0.0) & (v_prev > 0.0)
+    known = moving & isfinite(rate)
+    over = where(known, maximum(rate - allowed, 0.0), 0.0)
+    excess = rho * state.excess + over * dt
+    grade_ok = logical_not(moving) | (absolute(d_meas) <= d_max + GRADE_ABS_TOL)
+    speed_ok = (v_new >= v_min) & (v_new <= v_max)
+    rate_ok = excess <= EXCESS_TOL
+    new = MonitorState(where(moving, d_meas, math.nan), excess, where(known, rate, math.nan))
+    return new, MonitorFlags(rate_ok & speed_ok & grade_ok, rate_ok, speed_ok, grade_ok)
 
 
 __all__ = [
@@ -269,6 +264,7 @@ __all__ = [
     "MonitorFlags",
     "MonitorState",
     "certifies",
+    "monitor_update",
     "preset_gains",
     "resolve_gains",
     "warn_if_uncertified",

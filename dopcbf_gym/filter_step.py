@@ -13,6 +13,7 @@ only fixes their order. Floats or arrays with a leading batch axis throughout.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import replace
 from typing import Any, NamedTuple
@@ -20,17 +21,19 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from dopcbf_gym import _validate as V
-from dopcbf_gym.barriers import ACCBarrier, BarrierTerms, CBFGains, more_restrictive
+from dopcbf_gym._jit import absolute, jitable, logical_not, where
+from dopcbf_gym.barriers import ACCBarrier, BarrierTerms, CBFGains, barrier_row, more_restrictive
 from dopcbf_gym.envelope import (
     FALLBACK_LAYERS,
     DesignEnvelope,
     EnvelopeMonitor,
     MonitorState,
+    monitor_update,
     resolve_gains,
     warn_if_uncertified,
 )
 from dopcbf_gym.model import ACCModel, ArrayLike
-from dopcbf_gym.observer import RoadGradeObserver
+from dopcbf_gym.observer import RoadGradeObserver, observer_advance
 from dopcbf_gym.qp import project_1d
 
 #: ``project(u_ref, a, b) -> (u, feasible, solve_time [s])``: the filter's QP
@@ -109,6 +112,77 @@ class Decision(NamedTuple):
     solve_time: float  # [s] the projection's wall time (0 for the closed form)
 
 
+# --- the filtered step's formulas, compiled by the kernel (dopcbf_gym.kernel) -------------------
+@jitable
+def select_terms(c, t1: BarrierTerms, t2: BarrierTerms) -> BarrierTerms:
+    """``t1`` where ``c`` else ``t2``, field by field."""
+    return BarrierTerms(
+        where(c, t1.h, t2.h), where(c, t1.dh_dD, t2.dh_dD), where(c, t1.dh_dv, t2.dh_dv),
+        where(c, t1.delta, t2.delta), where(c, t1.ddelta_dd, t2.ddelta_dd), where(c, t1.iota, t2.iota),
+        where(c, t1.d_used, t2.d_used), where(c, t1.a, t2.a), where(c, t1.b, t2.b),
+    )  # fmt: skip
+
+
+@jitable
+def filter_terms(kind: int, fallback_kind: int, hold, D, v, v_lead, d_hat, reaction_time: float, mu_g: float,
+                 d_max: float, drag_per_mass: float, alpha: float, sigma: float, nu: float, alpha_d: float,
+                 omega: float, g_kappa: float, observer_gain: float):  # fmt: skip
+    """The row the projection uses: the layer's barrier (``kind``: :data:`KIND_CODES`), and where
+    ``hold`` is False and a fallback is set (``fallback_kind >= 0``), the tighter of it and the
+    fallback's (:func:`more_restrictive`). Returns ``(terms, fallback_active)``."""
+    t = barrier_row(kind, D, v, v_lead, d_hat, reaction_time, mu_g, d_max, drag_per_mass, alpha, sigma, nu,
+                    alpha_d, omega, g_kappa, observer_gain)  # fmt: skip
+    fb = (fallback_kind >= 0) & logical_not(hold)
+    if fallback_kind >= 0:
+        t2 = barrier_row(fallback_kind, D, v, v_lead, d_hat, reaction_time, mu_g, d_max, drag_per_mass, alpha,
+                         sigma, nu, alpha_d, omega, g_kappa, observer_gain)  # fmt: skip
+        t = select_terms(fb, more_restrictive(t, t2), t)
+    return t, fb
+
+
+@jitable
+def settle(passthrough: bool, fb, u_ref, u_proj, ok_proj, t: BarrierTerms, tol: float):
+    """The decision from the projection ``(u_proj, ok_proj)`` of ``u_ref`` on ``t``'s row.
+
+    ``passthrough`` (the layer ``"none"``) keeps ``u_ref`` except where the fallback acts
+    (``fb``). Returns ``(u, feasible, intervened)``.
+    """
+    if passthrough:
+        u = where(fb, u_proj, u_ref)
+        feasible = where(fb, ok_proj, t.a * u_ref >= t.b)
+    else:
+        u, feasible = u_proj, ok_proj
+    return u, feasible, absolute(u - u_ref) > tol
+
+
+@jitable
+def decide_closed_form(kind: int, passthrough: bool, fallback_kind: int, hold, D, v, v_lead, d_hat, u_ref,
+                       u_min: float, u_max: float, tol: float, reaction_time: float, mu_g: float, d_max: float,
+                       drag_per_mass: float, alpha: float, sigma: float, nu: float, alpha_d: float, omega: float,
+                       g_kappa: float, observer_gain: float):  # fmt: skip
+    """:func:`filter_terms`, the closed-form projection (:func:`project_1d`), :func:`settle`.
+    Returns ``(u, feasible, intervened, terms, fallback_active)``."""
+    t, fb = filter_terms(kind, fallback_kind, hold, D, v, v_lead, d_hat, reaction_time, mu_g, d_max, drag_per_mass,
+                         alpha, sigma, nu, alpha_d, omega, g_kappa, observer_gain)  # fmt: skip
+    u_p, ok_p = project_1d(u_ref, t.a, t.b, u_min, u_max)
+    u, feasible, intervened = settle(passthrough, fb, u_ref, u_p, ok_p, t, tol)
+    return u, feasible, intervened, t, fb
+
+
+@jitable
+def observe_row(z, e_bound, mon: MonitorState, v_prev, v_new, u, road_ok, check: bool, dt: float,
+                drag_per_mass: float, gain: float, gain_d: float, omega: float, g_kappa: float, rho: float,
+                d_max: float, env_g_kappa: float, v_min: float, v_max: float):  # fmt: skip
+    """After the plant moved: the observer (:func:`observer_advance`) with the applied ``u`` and the
+    measured ``v_new``, then, when ``check``, the envelope monitor (:func:`monitor_update`).
+    Returns ``(z, d_hat, e_bound, monitor state, assumptions_hold)``."""
+    z, d_hat, e_bound = observer_advance(z, e_bound, v_prev, v_new, u, dt, drag_per_mass, gain, gain_d, omega, g_kappa)
+    if check:
+        mon, flags = monitor_update(mon, v_prev, v_new, u, dt, drag_per_mass, rho, d_max, env_g_kappa, v_min, v_max)
+        return z, d_hat, e_bound, mon, flags.hold & road_ok
+    return z, d_hat, e_bound, mon, road_ok & True
+
+
 def closed_form(u_min: float, u_max: float) -> Projector:
     """The one-input projection in closed form (:func:`~dopcbf_gym.qp.project_1d`) as a :data:`Projector`."""
 
@@ -116,6 +190,7 @@ def closed_form(u_min: float, u_max: float) -> Projector:
         u, feasible = project_1d(u_ref, a, b, u_min, u_max)
         return u, feasible, 0.0
 
+    project.closed_form = (u_min, u_max)
     return project
 
 
@@ -136,32 +211,26 @@ def decide(
 
     ``layer == "none"`` projects nothing (the terms are still evaluated and reported), except
     where a ``fallback`` acts: while ``hold`` is False its row is added to the layer's
-    (:func:`~dopcbf_gym.barriers.more_restrictive`) and projected on.
+    (:func:`~dopcbf_gym.barriers.more_restrictive`) and projected on. The closed form
+    (:func:`closed_form`) is :func:`decide_closed_form`; any other projector (OSQP, the reference)
+    is called between :func:`filter_terms` and :func:`settle`, only where it acts.
     """
-    terms = barrier.terms(D, v, v_lead, d_hat)
-    batch = isinstance(terms.a, np.ndarray)
-    if batch:
-        fb = np.zeros(np.shape(terms.a), dtype=bool) if fallback is None else ~np.asarray(hold, dtype=bool)
-        if fb.any():
-            both = more_restrictive(terms, fallback.terms(D, v, v_lead, d_hat))
-            terms = BarrierTerms(*(np.where(fb, x, y) for x, y in zip(both, terms, strict=True)))
-        if layer == "none":
-            u, feasible, solve_time = u_ref, terms.a * u_ref >= terms.b, 0.0
-            if fb.any():
-                u_p, ok_p, solve_time = project(u_ref, terms.a, terms.b)
-                u, feasible = np.where(fb, u_p, u_ref), np.where(fb, ok_p, feasible)
-        else:
-            u, feasible, solve_time = project(u_ref, terms.a, terms.b)
-        return Decision(u, feasible, np.abs(u - u_ref) > tol, terms, fb, solve_time)
-    fb = fallback is not None and not hold
-    if fb:
-        terms = more_restrictive(terms, fallback.terms(D, v, v_lead, d_hat))
-    if layer == "none" and not fb:
-        u, feasible, solve_time = u_ref, bool(terms.a * u_ref >= terms.b), 0.0
-    else:
-        u, feasible, solve_time = project(u_ref, terms.a, terms.b)
-        u, feasible = float(u), bool(feasible)
-    return Decision(u, feasible, abs(u - u_ref) > tol, terms, fb, solve_time)
+    fb_kind = -1 if fallback is None else fallback.code
+    none = layer == "none"
+    bounds = getattr(project, "closed_form", None)
+    if bounds is not None:
+        u_min, u_max = bounds
+        u, feasible, intervened, t, fb = decide_closed_form(
+            barrier.code, none, fb_kind, hold, D, v, v_lead, d_hat, u_ref, u_min, u_max, tol, *barrier.constants
+        )
+        return Decision(u, feasible, intervened, t, fb, 0.0)
+    t, fb = filter_terms(barrier.code, fb_kind, hold, D, v, v_lead, d_hat, *barrier.constants)
+    if none and not np.any(fb):
+        u, feasible, intervened = settle(True, fb, u_ref, u_ref, True, t, tol)
+        return Decision(u, feasible, intervened, t, fb, 0.0)
+    u_p, ok_p, solve_time = project(u_ref, t.a, t.b)
+    u, feasible, intervened = settle(none, fb, u_ref, u_p, ok_p, t, tol)
+    return Decision(u, feasible, intervened, t, fb, solve_time)
 
 
 def observe(
@@ -173,18 +242,40 @@ def observe(
     road_ok: ArrayLike,
 ) -> tuple[MonitorState | None, ArrayLike]:
     """After the plant moved: advance the observer with the applied ``u`` [m/s^2] and the measured
-    ``v_new`` [m/s], then the envelope monitor. Returns the monitor's state and ``assumptions_hold``.
+    ``v_new`` [m/s], then the envelope monitor (:func:`observe_row`). Returns the monitor's state
+    and ``assumptions_hold``.
 
     ``monitor=None`` skips the monitor (the road study, which does not report it): ``(None, road_ok)``.
     """
-    v_prev = observer.v
-    observer.update(u, v_new)
-    if monitor is None:
-        return None, road_ok
-    mon, flags = monitor.step(mon, v_prev, v_new, u)
-    if isinstance(flags.hold, np.ndarray):
-        return mon, flags.hold & road_ok
-    return mon, bool(flags.hold) and bool(road_ok)
+    if observer.z is None:
+        raise RuntimeError("observer used before reset()")
+    check = monitor is not None
+    state = mon if check else NO_MONITOR
+    mc = monitor.constants if check else NO_MONITOR_CONSTANTS
+    z, d_hat, eb, state, hold = observe_row(
+        observer.z, observer.error_bound, state, observer.v, v_new, u, road_ok, check, observer.dt,
+        *observer.constants, mc[2], mc[3], mc[4], mc[5], mc[6],
+    )  # fmt: skip
+    observer.z, observer.d_hat, observer.error_bound, observer.v = z, d_hat, eb, v_new
+    return (state if check else None), hold
 
 
-__all__ = ["Decision", "FilterParts", "Projector", "build_filter", "closed_form", "decide", "initial_hold", "observe"]
+#: the monitor's state and constants when there is none (:func:`observe` with ``monitor=None``)
+NO_MONITOR = MonitorState(math.nan, 0.0, math.nan)
+NO_MONITOR_CONSTANTS = (1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+__all__ = [
+    "Decision",
+    "FilterParts",
+    "Projector",
+    "build_filter",
+    "closed_form",
+    "decide",
+    "decide_closed_form",
+    "filter_terms",
+    "initial_hold",
+    "observe",
+    "observe_row",
+    "settle",
+]

@@ -11,6 +11,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from dopcbf_gym._jit import clip, jitable, where
 from dopcbf_gym.model import ACCModel
 
 
@@ -51,20 +52,17 @@ class DeclaresRoad(Protocol):
     def road_bounds(self) -> tuple[float, float, float] | None: ...
 
 
+@jitable
 def piecewise_action_to_accel(a: float, u_min: float, u_max: float) -> float:
     """Map a normalised action in ``[-1, 1]`` to ``[u_min, u_max]`` with ``0 -> 0``.
 
     ``a in [-1, 0]`` scales maximal braking, ``a in [0, 1]`` maximal traction, so that an
     untrained policy (mean action 0) neither brakes nor accelerates.
     """
-    if isinstance(a, np.ndarray):
-        return np.where(a < 0.0, a * -u_min, a * u_max)
-    return a * (-u_min) if a < 0.0 else a * u_max
+    return where(a < 0.0, a * -u_min, a * u_max)
 
 
+@jitable
 def piecewise_accel_to_action(u: float, u_min: float, u_max: float) -> float:
     """Inverse of :func:`piecewise_action_to_accel` (clipped to ``[-1, 1]``)."""
-    if isinstance(u, np.ndarray):
-        return np.clip(np.where(u < 0.0, u / -u_min, u / u_max), -1.0, 1.0)
-    a = u / (-u_min) if u < 0.0 else u / u_max
-    return min(max(a, -1.0), 1.0)
+    return clip(where(u < 0.0, u / -u_min, u / u_max), -1.0, 1.0)

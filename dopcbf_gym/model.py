@@ -29,15 +29,45 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dopcbf_gym import _validate as V
+from dopcbf_gym._jit import jitable, maximum, sin
+from dopcbf_gym.roads import grade_at
 
 ArrayLike = float | np.ndarray
 
 
-def sin(x: ArrayLike) -> ArrayLike:
-    """``sin`` for a float (math, fast) or an array (numpy)."""
-    if type(x) is float:  # the scalar env's hot path: skip the isinstance check
-        return math.sin(x)
-    return np.sin(x) if isinstance(x, np.ndarray) else math.sin(x)
+@jitable
+def drag_accel(v: ArrayLike, drag_per_mass: float) -> ArrayLike:
+    """Drag deceleration ``-(c / M) v^2`` [m/s^2]."""
+    return -drag_per_mass * v * v
+
+
+@jitable
+def rk4_step(D, v, s, v_lead, u, a_lead, dt: float, substeps: int, drag_per_mass: float, g: float, road):
+    """The true plant over ``dt`` [s]: RK4 in ``substeps`` steps, ``u`` and ``a_lead`` held.
+
+    ``road`` is anything :func:`~dopcbf_gym.roads.grade_at` evaluates: a callable ``theta(s)`` [rad]
+    (Python), or a road's knot table (compiled). Speeds that would go below zero are held at
+    zero (the brakes hold the car). Returns ``(D, v, s, v_lead)``. The stages are
+    ``dD = v_l - v``, ``dv = -(c/M) v^2 + u - g sin(theta(s))``, ``ds = v``, ``dv_l = a_lead``;
+    the gap does not enter them, so its stage values are not formed.
+    """
+    h = dt / substeps
+    hh = 0.5 * h
+    c = h / 6.0
+    for _ in range(substeps):
+        a1 = drag_accel(v, drag_per_mass) + u - g * sin(grade_at(road, s))
+        v2, s2, l2 = v + hh * a1, s + hh * v, v_lead + hh * a_lead
+        a2 = drag_accel(v2, drag_per_mass) + u - g * sin(grade_at(road, s2))
+        v3, s3, l3 = v + hh * a2, s + hh * v2, v_lead + hh * a_lead
+        a3 = drag_accel(v3, drag_per_mass) + u - g * sin(grade_at(road, s3))
+        v4, s4, l4 = v + h * a3, s + h * v3, v_lead + h * a_lead
+        a4 = drag_accel(v4, drag_per_mass) + u - g * sin(grade_at(road, s4))
+        D = D + c * ((v_lead - v) + 2.0 * (l2 - v2) + 2.0 * (l3 - v3) + (l4 - v4))
+        v_new = v + c * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        s = s + c * (v + 2.0 * v2 + 2.0 * v3 + v4)
+        v = maximum(v_new, 0.0)
+        v_lead = maximum(v_lead + c * (a_lead + 2.0 * a_lead + 2.0 * a_lead + a_lead), 0.0)
+    return D, v, s, v_lead
 
 
 @dataclass(frozen=True)
@@ -102,8 +132,12 @@ class ACCModel:
     # --- the control-affine pieces -------------------------------------------------------
     def f_v(self, v: ArrayLike) -> ArrayLike:
         """Drag deceleration ``-c v^2 / M`` [m/s^2]."""
-        p = self.params
-        return -p.drag * v * v / p.mass
+        return drag_accel(v, self.drag_per_mass)
+
+    @property
+    def drag_per_mass(self) -> float:
+        """``c / M`` [1/m]."""
+        return self.params.drag / self.params.mass
 
     def f(self, x: np.ndarray, v_lead: ArrayLike) -> np.ndarray:
         """Drift ``[v_l - v, -c v^2/M]``; ``x`` has shape ``(..., 2)``."""
@@ -157,35 +191,10 @@ class ACCModel:
         substeps: int = 1,
         a_lead: ArrayLike = 0.0,
     ):
-        """Integrate the true plant over ``dt`` [s] with RK4, ``u`` and ``a_lead`` held.
+        """Integrate the true plant over ``dt`` [s] with RK4 (:func:`rk4_step`), ``u`` and ``a_lead`` held.
 
-        ``grade(s)`` [rad] is evaluated at each RK stage's position. Vehicles do not reverse:
-        a speed that would go below zero is held at zero (the brakes hold the car).
-        Returns ``(D, v, s, v_lead)``. The stages are :meth:`derivatives` written out
-        (``dD = v_l - v``, ``dv =`` :meth:`acceleration`, ``ds = v``, ``dv_l = a_lead``); the
-        gap does not enter them, so its stage values are not formed.
+        ``grade(s)`` [rad] is evaluated at each RK stage's position. Vehicles do not reverse.
+        Returns ``(D, v, s, v_lead)``.
         """
-        h = dt / substeps
-        hh = 0.5 * h
-        c = h / 6.0
-        acc = self.acceleration
-        batch = isinstance(v, np.ndarray) or isinstance(v_lead, np.ndarray)
-        for _ in range(substeps):
-            a1 = acc(v, s, u, grade)
-            v2, s2, l2 = v + hh * a1, s + hh * v, v_lead + hh * a_lead
-            a2 = acc(v2, s2, u, grade)
-            v3, s3, l3 = v + hh * a2, s + hh * v2, v_lead + hh * a_lead
-            a3 = acc(v3, s3, u, grade)
-            v4, s4, l4 = v + h * a3, s + h * v3, v_lead + h * a_lead
-            a4 = acc(v4, s4, u, grade)
-            D = D + c * ((v_lead - v) + 2.0 * (l2 - v2) + 2.0 * (l3 - v3) + (l4 - v4))
-            v_new = v + c * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-            s = s + c * (v + 2.0 * v2 + 2.0 * v3 + v4)
-            v_lead = v_lead + c * (a_lead + 2.0 * a_lead + 2.0 * a_lead + a_lead)
-            if batch or isinstance(v_new, np.ndarray):
-                v = np.maximum(v_new, 0.0)
-                v_lead = np.maximum(v_lead, 0.0)
-            else:
-                v = v_new if v_new > 0.0 else 0.0
-                v_lead = v_lead if v_lead > 0.0 else 0.0
-        return D, v, s, v_lead
+        p = self.params
+        return rk4_step(D, v, s, v_lead, u, a_lead, dt, substeps, p.drag / p.mass, p.g, grade)

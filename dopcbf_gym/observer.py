@@ -27,7 +27,8 @@ from collections.abc import Callable
 import numpy as np
 
 from dopcbf_gym import _validate as V
-from dopcbf_gym.model import ACCModel, ArrayLike
+from dopcbf_gym._jit import absolute, exp, jitable, maximum, where
+from dopcbf_gym.model import ACCModel, ArrayLike, drag_accel
 
 
 def discrete_gain(gain: float, dt: float) -> float:
@@ -35,27 +36,28 @@ def discrete_gain(gain: float, dt: float) -> float:
     return -math.expm1(-gain * dt) / dt
 
 
-def road_grade_observer_step(z, v_prev, v_new, u, gain_d, dt, model: ACCModel):
-    """One period of the ACC road-grade observer (scalar or batch). Returns ``(z, d_hat)``.
+@jitable
+def observer_update(z, v_prev, v_new, u, gain_d: float, dt: float, drag_per_mass: float):
+    """One period of the ACC road-grade observer (floats or rows). Returns ``(z, d_hat)``.
 
     ``z`` is the observer state, ``v_prev``/``v_new`` the measured speeds [m/s] at the start
     and end of the period, ``u`` the applied acceleration [m/s^2], ``gain_d`` [1/s] the
-    discrete gain. ``d_hat = z + gain_d v``.
+    discrete gain, ``drag_per_mass`` the model's ``c / M``. ``d_hat = z + gain_d v``.
 
     Standstill: a car that ends the period at ``v = 0`` is held by its brakes, so the speed
     carries no information on ``d`` (and, not moving, the car sees no change of grade); the
     estimate is then held.
     """
     d_hat_prev = z + gain_d * v_prev
-    f_mean = 0.5 * (model.f_v(v_prev) + model.f_v(v_new))
+    f_mean = 0.5 * (drag_accel(v_prev, drag_per_mass) + drag_accel(v_new, drag_per_mass))
     z_new = z - dt * gain_d * (f_mean + u + d_hat_prev)
-    d_hat = z_new + gain_d * v_new
-    if isinstance(v_new, np.ndarray):
-        moving = v_new > 0.0
-        return np.where(moving, z_new, d_hat_prev - gain_d * v_new), np.where(moving, d_hat, d_hat_prev)
-    if v_new > 0.0:
-        return z_new, d_hat
-    return d_hat_prev - gain_d * v_new, d_hat_prev
+    moving = v_new > 0.0
+    return where(moving, z_new, d_hat_prev - gain_d * v_new), where(moving, z_new + gain_d * v_new, d_hat_prev)
+
+
+def road_grade_observer_step(z, v_prev, v_new, u, gain_d, dt, model: ACCModel):
+    """:func:`observer_update` with the model's drag (scalar or batch). Returns ``(z, d_hat)``."""
+    return observer_update(z, v_prev, v_new, u, gain_d, dt, model.drag_per_mass)
 
 
 def theta_from_disturbance(d_hat: ArrayLike, g: float, theta_max: float) -> ArrayLike:
@@ -66,16 +68,29 @@ def theta_from_disturbance(d_hat: ArrayLike, g: float, theta_max: float) -> Arra
     return math.asin(min(max(-d_hat / g, -lim), lim))
 
 
-def error_bound_step(e_bound: ArrayLike, gain: float, dt: float, omega: float, v_new: ArrayLike = 1.0) -> ArrayLike:
+@jitable
+def error_bound_step(e_bound: ArrayLike, gain: float, dt: float, omega: ArrayLike, v_new: ArrayLike = 1.0) -> ArrayLike:
     """Propagate the sampled bound ``|e_{k+1}| <= rho |e_k| + (1 + rho) omega dt / 2``.
 
     At standstill (``v_new <= 0``) the estimate is held, and so is its error bound.
     """
-    rho = math.exp(-gain * dt)
-    new = rho * e_bound + 0.5 * (1.0 + rho) * omega * dt
-    if isinstance(v_new, np.ndarray) or isinstance(e_bound, np.ndarray):
-        return np.where(np.asarray(v_new) > 0.0, new, e_bound)
-    return new if v_new > 0.0 else e_bound
+    rho = exp(-gain * dt)
+    return where(v_new > 0.0, rho * e_bound + 0.5 * (1.0 + rho) * omega * dt, e_bound)
+
+
+@jitable
+def observer_omega(omega: float, g_kappa: float, v_prev, v_new):
+    """The rate bound [m/s^3] over a period: ``omega + g kappa_max max(abs(v_prev), abs(v_new))``."""
+    return omega + g_kappa * maximum(absolute(v_prev), absolute(v_new))
+
+
+@jitable
+def observer_advance(z, e_bound, v_prev, v_new, u, dt: float, drag_per_mass: float, gain: float, gain_d: float,
+                     omega: float, g_kappa: float):  # fmt: skip
+    """One period of :class:`RoadGradeObserver`: the estimate (:func:`observer_update`) and its error
+    bound (:func:`error_bound_step` with :func:`observer_omega`). Returns ``(z, d_hat, e_bound)``."""
+    z_new, d_hat = observer_update(z, v_prev, v_new, u, gain_d, dt, drag_per_mass)
+    return z_new, d_hat, error_bound_step(e_bound, gain, dt, observer_omega(omega, g_kappa, v_prev, v_new), v_new)
 
 
 def lyapunov_error_bound(t: ArrayLike, v0: float, alpha_d: float, omega: float, nu: float) -> ArrayLike:
@@ -202,16 +217,16 @@ class RoadGradeObserver:
         """Advance one period with applied acceleration ``u`` and the speed measured at its end (floats or rows)."""
         if self.z is None:
             raise RuntimeError("observer used before reset()")
-        self.z, self.d_hat = road_grade_observer_step(self.z, self.v, v_new, u, self.gain_d, self.dt, self.model)
-        if self.kappa_max == 0.0:
-            omega = self.omega
-        elif isinstance(v_new, np.ndarray) or isinstance(self.v, np.ndarray):
-            omega = self.omega + self.model.params.g * self.kappa_max * np.maximum(np.abs(self.v), np.abs(v_new))
-        else:
-            omega = self.omega + self.model.params.g * self.kappa_max * max(abs(self.v), abs(v_new))
+        self.z, self.d_hat, self.error_bound = observer_advance(
+            self.z, self.error_bound, self.v, v_new, u, self.dt, *self.constants
+        )
         self.v = v_new
-        self.error_bound = error_bound_step(self.error_bound, self.gain, self.dt, omega, v_new)
         return self.d_hat
+
+    @property
+    def constants(self) -> tuple[float, float, float, float, float]:
+        """:func:`observer_advance`'s parameters after ``dt``: ``(c/M, l, l_d, omega, g kappa_max)``."""
+        return (self.model.drag_per_mass, self.gain, self.gain_d, self.omega, self.model.params.g * self.kappa_max)
 
     @property
     def theta_hat(self) -> ArrayLike:

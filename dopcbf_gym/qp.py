@@ -19,6 +19,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from dopcbf_gym import _validate as V
+from dopcbf_gym._jit import jitable, maximum, minimum, where
 
 SOLVERS = ("osqp", "closed_form")
 
@@ -56,31 +57,18 @@ class QPResult(NamedTuple):
     iterations: int
 
 
+@jitable
 def project_1d(u_ref, a, b, u_min: float, u_max: float):
     """Closed-form solution of the one-input QP with one row ``a u >= b``.
 
     Returns ``(u, feasible)``; for infeasible rows ``u = u_min``. Floats or arrays.
     """
-    if isinstance(u_ref, np.ndarray) or isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
-        a = np.asarray(a, dtype=float)
-        b = np.asarray(b, dtype=float)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ratio = b / a
-        lo = np.where(a > 0.0, np.maximum(ratio, u_min), u_min)
-        hi = np.where(a < 0.0, np.minimum(ratio, u_max), u_max)
-        feasible = (lo <= hi) & ((a != 0.0) | (b <= 0.0))
-        u = np.where(feasible, np.minimum(np.maximum(u_ref, lo), hi), u_min)
-        return u, feasible
-    lo, hi = u_min, u_max
-    if a > 0.0:
-        lo = max(lo, b / a)
-    elif a < 0.0:
-        hi = min(hi, b / a)
-    elif b > 0.0:
-        return u_min, False
-    if lo > hi:
-        return u_min, False
-    return min(max(u_ref, lo), hi), True
+    nonzero = a != 0.0
+    ratio = b / where(nonzero, a, 1.0)
+    lo = where(a > 0.0, maximum(ratio, u_min), u_min)
+    hi = where(a < 0.0, minimum(ratio, u_max), u_max)
+    feasible = (lo <= hi) & (nonzero | (b <= 0.0))
+    return where(feasible, minimum(maximum(u_ref, lo), hi), u_min), feasible
 
 
 class OSQPProjector:

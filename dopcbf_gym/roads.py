@@ -10,17 +10,77 @@ Positive grades are uphill. Every profile reports its grade range and a bound on
 
 from __future__ import annotations
 
-import bisect
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+from numba import types
+from numba.extending import overload
 
 from dopcbf_gym import _validate as V
+from dopcbf_gym._jit import compiled, jitable
 
 _SMOOTHSTEP_MAX_SLOPE = 1.5  # max of d/dtau (3 tau^2 - 2 tau^3) on [0, 1]
+
+
+@jitable
+def knot_grade(s_knots, theta_knots, smooth: bool, s: float) -> float:
+    """The grade [rad] at ``s`` [m] of a knot table (the one formula of :class:`KnotRoad`).
+
+    Segment ``i-1 -> i`` with ``s_{i-1} <= s < s_i`` (binary search); ``tau`` is the position
+    in it, clipped to ``[0, 1]`` so that the grade is held beyond the end knots, and smoothed
+    by ``3 tau^2 - 2 tau^3`` when ``smooth``. One knot: a constant grade.
+    """
+    n = len(s_knots)
+    if n == 1 or s <= s_knots[0]:
+        return theta_knots[0]
+    if s >= s_knots[n - 1]:
+        return theta_knots[n - 1]
+    lo, hi = 0, n
+    while lo < hi:  # the first knot beyond s (searchsorted "right")
+        mid = (lo + hi) // 2
+        if s_knots[mid] <= s:
+            lo = mid + 1
+        else:
+            hi = mid
+    i = min(max(lo, 1), n - 1)
+    s0 = s_knots[i - 1]
+    tau = min(max((s - s0) / (s_knots[i] - s0), 0.0), 1.0)
+    if smooth:
+        tau = tau * tau * (3.0 - 2.0 * tau)
+    return theta_knots[i - 1] + (theta_knots[i] - theta_knots[i - 1]) * tau
+
+
+def grade_at(road, s):
+    """``road(s)``: the grade [rad] of a road at ``s`` [m]. In Python ``road`` is any callable
+    (a :class:`RoadProfile`, :meth:`RoadBatch.grade`); in a compiled kernel it is a knot table
+    ``(s_knots, theta_knots, smooth)``, evaluated by :func:`knot_grade`."""
+    return road(s)
+
+
+def _knot_grade_many(s_knots, theta_knots, smooth, s, out):
+    for i in range(s.shape[0]):
+        out[i] = knot_grade(s_knots, theta_knots, smooth, s[i])
+
+
+def _grade_rows(knot_s, knot_th, knot_lo, knot_n, knot_smooth, s, out):
+    for i in range(s.shape[0]):
+        lo, n = knot_lo[i], knot_n[i]
+        out[i] = knot_grade(knot_s[lo : lo + n], knot_th[lo : lo + n], knot_smooth[i], s[i])
+
+
+#: :func:`knot_grade` compiled over many positions of one road, and over one position per row of a :class:`RoadBatch`
+knot_grade_many = compiled(_knot_grade_many)
+grade_rows = compiled(_grade_rows)
+
+
+@overload(grade_at)
+def _grade_at(road, s):
+    if isinstance(road, types.BaseTuple):
+        return lambda road, s: knot_grade(road[0], road[1], road[2], s)
+    return None
 
 
 class RoadProfile(ABC):
@@ -132,9 +192,6 @@ class KnotRoad(RoadProfile):
         self.theta_knots = th_arr
         self._s = s_arr.tolist()
         self._th = th_arr.tolist()
-        sk, tk = self._s, self._th
-        inner = [(sk[i - 1], sk[i] - sk[i - 1], tk[i - 1], tk[i] - tk[i - 1]) for i in range(1, len(sk))]
-        self._segments = [(sk[0], math.inf, tk[0], 0.0), *inner, (sk[-1], math.inf, tk[-1], 0.0)]
         self._smooth = self.interpolation == "smooth"
         if len(s_arr) > 1:
             slopes = np.abs(np.diff(th_arr)) / np.diff(s_arr)
@@ -156,25 +213,10 @@ class KnotRoad(RoadProfile):
 
     def grade(self, s):
         if isinstance(s, np.ndarray):
-            return self._grade_array(s)
-        # segment i-1 -> i as (s0, length, theta0, dtheta); the end segments have infinite
-        # length and no change, so positions outside the knots get the end grades
-        s0, length, th0, dth = self._segments[bisect.bisect_right(self._s, s)]
-        tau = (s - s0) / length
-        if self._smooth:
-            tau = tau * tau * (3.0 - 2.0 * tau)
-        return th0 + dth * tau
-
-    def _grade_array(self, s: np.ndarray) -> np.ndarray:
-        sk, tk = self.s_knots, self.theta_knots
-        if len(sk) == 1:
-            return np.full(s.shape, tk[0])
-        i = np.clip(np.searchsorted(sk, s, side="right"), 1, len(sk) - 1)
-        s0 = sk[i - 1]
-        tau = np.clip((s - s0) / (sk[i] - s0), 0.0, 1.0)
-        if self._smooth:
-            tau = tau * tau * (3.0 - 2.0 * tau)
-        return tk[i - 1] + (tk[i] - tk[i - 1]) * tau
+            out = np.empty(s.shape)
+            knot_grade_many(self.s_knots, self.theta_knots, self._smooth, s.reshape(-1), out.reshape(-1))
+            return out
+        return knot_grade(self._s, self._th, self._smooth, s)
 
     @property
     def theta_range(self):
@@ -301,10 +343,11 @@ def make_road(spec: RoadProfile | str | dict[str, Any], rng: np.random.Generator
 class RoadBatch:
     """``N`` roads evaluated together: ``grade(s)`` takes positions of shape ``(N,)``.
 
-    Row ``i`` of the result is road ``i`` at ``s[i]``. Knot roads that share their knot
-    positions (e.g. :func:`random_road` with equal ``length`` and ``segment_length``) and
-    constant roads are evaluated in one vectorised lookup; anything else falls back to a loop
-    over the roads (correct, slower). The formula is the same as :meth:`KnotRoad.grade`.
+    Row ``i`` of the result is road ``i`` at ``s[i]``. Knot roads and constant roads (any mix,
+    any knots) are held as one knot table (:meth:`tables`) that the compiled kernel evaluates
+    with :func:`knot_grade`, the formula of :meth:`KnotRoad.grade`; other :class:`RoadProfile`
+    subclasses fall back to a loop over the roads (correct, slower, not compilable:
+    :attr:`compiled` is False).
     """
 
     def __init__(self, roads: Sequence[RoadProfile]) -> None:
@@ -316,112 +359,44 @@ class RoadBatch:
                 raise TypeError(f"roads[{i}] is a {type(r).__name__}, not a RoadProfile")
         self.roads = roads
         self.n = len(roads)
-        self._mode = "loop"
-        if all(isinstance(r, ConstantGrade) for r in roads):
-            self._mode = "constant"
-            self._theta = np.array([r.theta for r in roads])
-        elif all(isinstance(r, KnotRoad) for r in roads):
-            s0 = roads[0].s_knots
-            same = all(len(r.s_knots) == len(s0) and np.array_equal(r.s_knots, s0) for r in roads)
-            smooth = {r.interpolation for r in roads}
-            if same and len(s0) > 1 and len(smooth) == 1:
-                self._mode = "shared_knots"
-                self._s = s0
-                self._th = np.stack([r.theta_knots for r in roads])
-                self._smooth = smooth == {"smooth"}
-                self._rows = np.arange(self.n)
-                self._segments()
-        if self._mode == "loop" and all(
-            isinstance(r, ConstantGrade) or (isinstance(r, KnotRoad) and len(r.s_knots) > 1) for r in roads
-        ):
-            self._mode = "ragged"
-            self._ragged_tables()
+        self.compiled = all(isinstance(r, (ConstantGrade, KnotRoad)) for r in roads)
+        if self.compiled:
+            self._build()
 
-    def _ragged_tables(self) -> None:
-        """Tables for roads of different knots: every row's knots in one sorted key array.
+    @staticmethod
+    def _knots(road: RoadProfile) -> tuple[np.ndarray, np.ndarray, bool]:
+        if isinstance(road, ConstantGrade):
+            return np.zeros(1), np.array([road.theta]), False
+        assert isinstance(road, KnotRoad)
+        return road.s_knots, road.theta_knots, road.interpolation == "smooth"
 
-        Row ``i``'s position ``s`` (clipped to its knots) maps to the key ``i * span + s - base``,
-        so one ``searchsorted`` over all rows' knot keys finds every row's segment; ``tau`` is
-        then formed from the row's own knots, so the offsets cost no precision in the grade.
-        """
-        knots, grades, smooth = [], [], []
-        for r in self.roads:
-            if isinstance(r, ConstantGrade):
-                knots.append(np.array([0.0, 1.0]))
-                grades.append(np.array([r.theta, r.theta]))
-                smooth.append(False)
-            else:
-                knots.append(r.s_knots)
-                grades.append(r.theta_knots)
-                smooth.append(r.interpolation == "smooth")
-        lens = np.array([len(k) for k in knots])
-        start = np.concatenate([[0], np.cumsum(lens)[:-1]])
-        base = min(float(k[0]) for k in knots)
-        span = max(float(k[-1]) for k in knots) - base + 1.0
-        flat_s = np.concatenate(knots)
-        flat_th = np.concatenate(grades)
-        row = np.repeat(np.arange(self.n), lens)
-        self._r_keys = row * span + (flat_s - base)
-        self._r_first = np.array([k[0] for k in knots])
-        self._r_last = np.array([k[-1] for k in knots])
-        self._r_lo = start
-        self._r_hi = start + lens - 2  # the last segment's start
-        nxt = np.minimum(np.arange(len(flat_s)) + 1, len(flat_s) - 1)
-        self._r_s0 = flat_s
-        self._r_len = np.where(flat_s[nxt] > flat_s, flat_s[nxt] - flat_s, 1.0)
-        self._r_t0 = flat_th
-        self._r_dth = flat_th[nxt] - flat_th
-        self._r_smooth = np.repeat(np.array(smooth), lens)
-        self._r_offset = np.arange(self.n) * span - base
+    def _build(self) -> None:
+        parts = [self._knots(r) for r in self.roads]
+        lens = np.array([len(k[0]) for k in parts], dtype=np.int64)
+        self.knot_n = lens
+        self.knot_lo = np.concatenate([[0], np.cumsum(lens)[:-1]]).astype(np.int64)
+        self.knot_s = np.concatenate([k[0] for k in parts]).astype(float)
+        self.knot_theta = np.concatenate([k[1] for k in parts]).astype(float)
+        self.knot_smooth = np.array([k[2] for k in parts], dtype=np.bool_)
 
-    def _segments(self) -> None:
-        """Flat per-segment tables for the fast lookup: start grade, grade step, start, 1/length."""
-        th = self._th
-        k = th.shape[1]
-        self._off = np.arange(self.n) * (k - 1)  # flat index of (row i, segment j) is off[i] + j
-        self._s_inner = self._s[1:-1]  # searchsorted on the inner knots gives the clipped segment
-        d = np.diff(self._s)
-        # equally spaced knots (random roads): the segment is floor((s - s_0) / ds), clipped;
-        # it differs from the search only within an ulp of a knot, where both neighbours give
-        # the same grade (tau = 1 of one segment is tau = 0 of the next)
-        self._uniform = bool(np.all(d == d[0]))
-        self._ds = float(d[0])
-        self._s_first = float(self._s[0])
-        self._t0 = np.ascontiguousarray(th[:, :-1]).reshape(-1)
-        self._dth = np.ascontiguousarray(th[:, 1:] - th[:, :-1]).reshape(-1)
-        self._s_lo = self._s[:-1]
-        self._s_len = np.diff(self._s)
-        self._k = k
+    def tables(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(knot_s, knot_theta, knot_lo, knot_n, knot_smooth)``: row ``i``'s knots are
+        ``knot_s[knot_lo[i] : knot_lo[i] + knot_n[i]]`` (the compiled kernel's road input)."""
+        if not self.compiled:
+            raise ValueError(
+                "these roads have no knot table (a RoadProfile that is neither KnotRoad nor ConstantGrade)"
+            )
+        return self.knot_s, self.knot_theta, self.knot_lo, self.knot_n, self.knot_smooth
 
     def grade(self, s: np.ndarray) -> np.ndarray:
         if not (isinstance(s, np.ndarray) and s.dtype == np.float64):
             s = np.asarray(s, dtype=float)
         if s.shape != (self.n,):
             raise ValueError(f"positions must have shape ({self.n},), got {s.shape}")
-        if self._mode == "constant":
-            return self._theta.copy()
-        if self._mode == "shared_knots":
-            # the same arithmetic as KnotRoad.grade, on precomputed per-segment tables
-            # segment j = clip(searchsorted(knots, s, "right"), 1, K - 1) - 1, in one call
-            if self._uniform:
-                j = ((s - self._s_first) / self._ds).astype(np.intp)  # truncation; clipped below
-                np.minimum(np.maximum(j, 0, out=j), self._k - 2, out=j)
-            else:
-                j = np.searchsorted(self._s_inner, s, side="right")
-            tau = (s - self._s_lo.take(j)) / self._s_len.take(j)
-            np.minimum(np.maximum(tau, 0.0, out=tau), 1.0, out=tau)
-            if self._smooth:
-                tau = tau * tau * (3.0 - 2.0 * tau)
-            j += self._off
-            return self._t0.take(j) + self._dth.take(j) * tau
-        if self._mode == "ragged":
-            sc = np.minimum(np.maximum(s, self._r_first), self._r_last)
-            j = np.searchsorted(self._r_keys, sc + self._r_offset, side="right") - 1
-            np.minimum(np.maximum(j, self._r_lo, out=j), self._r_hi, out=j)
-            tau = (s - self._r_s0.take(j)) / self._r_len.take(j)
-            np.minimum(np.maximum(tau, 0.0, out=tau), 1.0, out=tau)
-            tau = np.where(self._r_smooth.take(j), tau * tau * (3.0 - 2.0 * tau), tau)
-            return self._r_t0.take(j) + self._r_dth.take(j) * tau
+        if self.compiled:
+            out = np.empty(self.n)
+            grade_rows(*self.tables(), s, out)
+            return out
         return np.array([float(r.grade(float(x))) for r, x in zip(self.roads, s, strict=True)])
 
     def __call__(self, s: np.ndarray) -> np.ndarray:
@@ -431,19 +406,14 @@ class RoadBatch:
         return RoadBatch([self.roads[i] for i in np.asarray(index).reshape(-1)])
 
     def replace(self, i: int, road: RoadProfile) -> None:
-        """Swap road ``i`` (e.g. at an autoreset); keeps the fast path when the knots match."""
+        """Swap road ``i`` (e.g. at an autoreset); in place when its knot count is the row's."""
         self.roads[i] = road
-        if (
-            self._mode == "shared_knots"
-            and isinstance(road, KnotRoad)
-            and np.array_equal(road.s_knots, self._s)
-            and (road.interpolation == "smooth") == self._smooth
-        ):
-            self._th[i] = road.theta_knots
-            k = self._k - 1
-            self._t0[i * k : (i + 1) * k] = road.theta_knots[:-1]
-            self._dth[i * k : (i + 1) * k] = road.theta_knots[1:] - road.theta_knots[:-1]
-        elif self._mode == "constant" and isinstance(road, ConstantGrade):
-            self._theta[i] = road.theta
-        else:
-            self.__init__(self.roads)
+        if self.compiled and isinstance(road, (ConstantGrade, KnotRoad)):
+            sk, tk, smooth = self._knots(road)
+            if len(sk) == self.knot_n[i]:
+                lo = self.knot_lo[i]
+                self.knot_s[lo : lo + len(sk)] = sk
+                self.knot_theta[lo : lo + len(sk)] = tk
+                self.knot_smooth[i] = smooth
+                return
+        self.__init__(self.roads)

@@ -15,7 +15,10 @@ import dopcbf_gym
 ROOT = Path(dopcbf_gym.__file__).parent
 SUBPACKAGES = sorted(m.name for m in pkgutil.iter_modules([str(ROOT)]) if m.ispkg)
 #: the pure formulas everything else is built on (docs/architecture.md); they import nothing above them
-BOTTOM = {"_validate", "model", "roads", "observer", "barriers", "qp", "envelope", "interface", "io", "layers"}
+BOTTOM = {
+    "_validate", "_jit", "model", "roads", "observer", "barriers", "qp", "envelope", "interface", "io", "layers", "clf",
+    "task",
+}  # fmt: skip
 
 
 def _unit(module: str) -> str:

@@ -200,7 +200,7 @@ def test_ragged_road_batches_equal_the_scalar_roads():
     roads = [make_road(fam, rng, ENV, 3000.0) for fam in ROAD_FAMILIES for _ in range(3)]
     roads += [ConstantGrade(0.1), three_section_road(), random_road(rng)]
     batch = RoadBatch(roads)
-    assert batch._mode == "ragged"
+    assert batch.compiled  # one knot table for roads of different knots
     for _ in range(20):
         s = rng.uniform(-100.0, 3500.0, len(roads))
         ref = np.array([r.grade(float(x)) for r, x in zip(roads, s, strict=True)])

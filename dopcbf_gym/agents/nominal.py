@@ -48,6 +48,7 @@ import scipy.sparse as sp
 
 from dopcbf_gym import _validate as V
 from dopcbf_gym.barriers import ACCBarrier, CBFGains
+from dopcbf_gym.clf import clf_minimiser, clf_row
 from dopcbf_gym.interface import piecewise_accel_to_action
 from dopcbf_gym.layers import LAYERS
 from dopcbf_gym.model import ACCModel, ArrayLike
@@ -72,21 +73,13 @@ class CLFParams:
 
 
 def clf_terms(v: ArrayLike, d_hat: ArrayLike, model: ACCModel, clf: CLFParams):
-    """``(w, c)`` of the CLF row ``w u + c <= slack`` (scalar or batch).
-
-    ``w = dV/dv = 2 (v - v_r)`` [m/s], ``c = w (f_v + d_hat) + gamma V`` [m^2/s^3].
-    """
-    e = v - clf.v_ref
-    w = 2.0 * e
-    return w, w * (model.f_v(v) + d_hat) + clf.gamma * e * e
+    """:func:`clf_row` with the model's drag and the CLF's parameters."""
+    return clf_row(v, d_hat, model.drag_per_mass, clf.v_ref, clf.gamma)
 
 
 def clf_unconstrained(v: ArrayLike, d_hat: ArrayLike, model: ACCModel, clf: CLFParams) -> ArrayLike:
-    """Minimiser [m/s^2] of ``u^2 + p max(0, w u + c)^2`` over all ``u`` (scalar or batch)."""
-    w, c = clf_terms(v, d_hat, model, clf)
-    if isinstance(c, np.ndarray):
-        return np.where(c > 0.0, -clf.p * w * c / (1.0 + clf.p * w * w), 0.0)
-    return -clf.p * w * c / (1.0 + clf.p * w * w) if c > 0.0 else 0.0
+    """:func:`clf_minimiser` with the model's drag and the CLF's parameters (scalar or batch)."""
+    return clf_minimiser(v, d_hat, model.drag_per_mass, clf.v_ref, clf.gamma, clf.p)
 
 
 def clf_cbf_closed_form(v, d_hat, a, b, model: ACCModel, clf: CLFParams, u_min: float, u_max: float):

@@ -14,7 +14,6 @@ from dopcbf_gym import _validate as V
 from dopcbf_gym.barriers import true_barrier
 from dopcbf_gym.envs.leaders import (
     LEADER_KINDS,
-    SWITCH_TOL_S,
     LeaderConfig,
     LeaderPlan,
     draw_plan,
@@ -22,8 +21,9 @@ from dopcbf_gym.envs.leaders import (
 )
 from dopcbf_gym.envs.rewards import RewardConfig, RewardTerms, reward_terms
 from dopcbf_gym.interface import piecewise_accel_to_action, piecewise_action_to_accel
+from dopcbf_gym.kernel import OUT, ROW, engine_row, env_step, kernel_params
 from dopcbf_gym.model import ACCModel, VehicleParams
-from dopcbf_gym.roads import RoadProfile, make_road
+from dopcbf_gym.roads import RoadBatch, RoadProfile, make_road
 
 #: named tasks: the keyword defaults each one sets (explicit keywords win)
 TASKS: dict[str, dict[str, Any]] = {
@@ -239,6 +239,11 @@ class GradedACCEnv(gym.Env):
         #: the safety filter's last decision (set by a :class:`SafetyFilter` around this env); shown by render()
         self.render_filter_state: dict[str, Any] | None = None
         self.D = self.v = self.s = self.v_lead = self.t = self.u_prev = 0.0
+        # the step is the compiled kernel's (dopcbf_gym.kernel.engine_row) on this one row
+        self._params = kernel_params(cfg, None, None, schedule=True)
+        self._row = np.zeros(1, ROW)
+        self._out = np.zeros(1, OUT)
+        self._tables: tuple[np.ndarray, ...] | None = None
 
     # --- SafetyInterface -----------------------------------------------------------------
     @property
@@ -286,9 +291,17 @@ class GradedACCEnv(gym.Env):
         self.s = 0.0
         self.t = 0.0
         self.u_prev = 0.0
-        self._lead_idx = 0
         self._started = True
-        return self._obs(), self._info(0.0, 0.0, False, RewardTerms(0.0, 0.0, 0.0, 0.0, 0.0))
+        batch = RoadBatch([road])
+        self._tables = batch.tables()[:2] + (bool(batch.knot_smooth[0]),) if batch.compiled else None
+        self._lead_t = np.asarray(self.plan.times, dtype=float)
+        self._lead_a = np.asarray(self.plan.acc, dtype=float)
+        r = self._row[0]
+        r["D"], r["v"], r["s"], r["v_lead"], r["t"], r["u_prev"] = self.D, self.v, 0.0, self.v_lead, 0.0, 0.0
+        r["lead_idx"], r["lead_lo"], r["lead_n"] = 0, 0, len(self._lead_t)
+        r["lead_min"], r["lead_max"] = self.plan.min_speed, self.plan.max_speed
+        theta = road.grade(0.0)
+        return self._obs(), self._info(0.0, 0.0, False, RewardTerms(0.0, 0.0, 0.0, 0.0, 0.0), theta, self._h(theta))
 
     @staticmethod
     def _is_random(spec) -> bool:
@@ -297,20 +310,23 @@ class GradedACCEnv(gym.Env):
     def step(self, action):
         if not self._started:
             raise RuntimeError("GradedACCEnv.step() called before reset()")
-        cfg = self.config
-        u = piecewise_action_to_accel(self._check_action(action), self._u_min, self._u_max)
-        a_lead = self._leader_accel()
-        self.D, self.v, self.s, self.v_lead = self.model.step(
-            self.D, self.v, self.s, self.v_lead, u, cfg.dt, self.road.grade, cfg.substeps, a_lead
-        )
-        self.t += cfg.dt
-        collided = self.D <= 0.0
-        terms = reward_terms(self.D, self.v, u, self.u_prev, cfg.dt, float(collided), cfg.v_ref, self.reward_config)
-        jerk = (u - self.u_prev) / cfg.dt
+        x = self._check_action(action)
+        if self._tables is not None:  # compiled, on the road's knot table
+            (self.D, self.v, self.s, self.v_lead, self.t, reward, eff, jerk_t, coll_t, alive_t, collided, u, jerk,
+             theta, h_true) = env_step(self._row, self._params, *self._tables, self._lead_t, self._lead_a, x,
+                                       self._out)  # fmt: skip
+        else:  # the same step in Python, for a road with no knot table
+            engine_row(self._row[0], self._params[0], self.road, self._lead_t, self._lead_a, x, False, self._out[0])
+            self.D, self.v, self.s, self.v_lead, self.t = self._row.item(0)[:5]
+            reward, eff, jerk_t, coll_t, alive_t, collided, u, jerk, theta, h_true = self._out.item(0)[:10]
         self.u_prev = u
         if collided:
             self._started = False  # the episode is over: reset before stepping again
-        return self._obs(), float(terms[0]), bool(collided), False, self._info(u, jerk, collided, terms)
+        terms = RewardTerms(reward, eff, jerk_t, coll_t, alive_t)
+        return self._obs(), reward, collided, False, self._info(u, jerk, collided, terms, theta, h_true)
+
+    def _h(self, theta: float) -> float:
+        return float(true_barrier(self.D, self.v, theta, self.model))
 
     def _check_action(self, action) -> float:
         if type(action) is np.ndarray and action.shape == (1,):  # the common case, fast
@@ -327,13 +343,11 @@ class GradedACCEnv(gym.Env):
     def _obs(self) -> np.ndarray:
         return acc_observation(self.D, self.v, self.v_lead)
 
-    def _info(self, u: float, jerk: float, collided: bool, terms) -> dict[str, Any]:
-        theta = self.road.grade(self.s)
-        h_true = true_barrier(self.D, self.v, theta, self.model)
+    def _info(self, u: float, jerk: float, collided: bool, terms, theta: float, h_true: float) -> dict[str, Any]:
         return {
             "cost": 1.0 if h_true < 0.0 else 0.0,
             "h_true": h_true,
-            "collision": bool(collided),
+            "collision": collided,
             "theta": theta,
             "d": self.model.disturbance(theta),
             "D": self.D,
@@ -352,14 +366,6 @@ class GradedACCEnv(gym.Env):
                 "alive": terms.alive,
             },
         }
-
-    # --- the leader ----------------------------------------------------------------------
-    def _leader_accel(self) -> float:
-        plan = self.plan
-        times = plan.times
-        while self._lead_idx < len(times) - 1 and self.t >= times[self._lead_idx] - SWITCH_TOL_S:
-            self._lead_idx += 1
-        return leader_speed_limit(plan.acc[self._lead_idx], self.v_lead, self.config.dt, plan.min_speed, plan.max_speed)
 
     # --- rendering -----------------------------------------------------------------------
     def render(self):

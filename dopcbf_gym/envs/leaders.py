@@ -29,12 +29,12 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from dopcbf_gym import _validate as V
+from dopcbf_gym.task import SWITCH_TOL_S, leader_speed_limit
 
 LEADER_KINDS = ("constant", "braking", "trace", "mixed")
 #: the leader kinds a ``"mixed"`` leader draws from by default (``"hwfet"`` is the shipped trace)
 DEFAULT_MIX = ("constant", "braking", "hwfet")
 #: a segment switches once ``t >= switch time - SWITCH_TOL_S`` (t accumulates dt in floating point)
-SWITCH_TOL_S = 1e-9
 
 
 class LeaderPlan(NamedTuple):
@@ -227,23 +227,6 @@ def _replace_kind(lc: LeaderConfig, kind: str) -> LeaderConfig:
     from dataclasses import replace
 
     return replace(lc, kind=kind, mix=DEFAULT_MIX)
-
-
-def leader_speed_limit(a, v_lead, dt: float, min_speed, max_speed):
-    """The leader's scheduled acceleration ``a`` [m/s^2] limited so its speed stays in ``[min_speed, max_speed]``.
-
-    Floats or arrays (the batched engine passes one range per row).
-    """
-    if isinstance(a, np.ndarray) or isinstance(v_lead, np.ndarray):
-        nxt = v_lead + a * dt
-        a_lo = np.where(v_lead > min_speed, np.minimum(0.0, (min_speed - v_lead) / dt), np.maximum(a, 0.0))
-        a_hi = np.maximum(0.0, (max_speed - v_lead) / dt)
-        return np.where(nxt < min_speed, a_lo, np.where(nxt > max_speed, a_hi, a))
-    if v_lead + a * dt < min_speed:
-        return min(0.0, (min_speed - v_lead) / dt) if v_lead > min_speed else max(a, 0.0)
-    if v_lead + a * dt > max_speed:
-        return max(0.0, (max_speed - v_lead) / dt)
-    return a
 
 
 __all__ = [

@@ -38,28 +38,16 @@ to 25 m/s, jerk penalty, collision penalty; no headway term, no alive bonus).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, replace
-from typing import NamedTuple
 
 import numpy as np
 
 from dopcbf_gym import _validate as V
+from dopcbf_gym.task import RewardTerms, headway_term, reward_value, reward_weights
 
 #: Zhu et al. (2020)'s lognormal spread of the time headway
 ZHU_SIGMA = 0.4365
 #: speeds below this count as standstill for the headway [m/s]
-_V_EPS = 0.1
-
-
-class RewardTerms(NamedTuple):
-    """The reward and its parts (floats or arrays); ``reward = alive + efficiency + jerk + collision``."""
-
-    reward: float | np.ndarray
-    efficiency: float | np.ndarray
-    jerk: float | np.ndarray
-    collision: float | np.ndarray
-    alive: float | np.ndarray
 
 
 @dataclass(frozen=True)
@@ -123,50 +111,13 @@ class RewardConfig:
         return float(r.alive - r.jerk * (j_max / r.jerk_scale) ** 2)
 
 
-def headway_term(D, v, mode_s: float, sigma: float):
-    """Zhu et al.'s lognormal time-headway term, normalised to 1 at its mode ``mode_s`` [s].
-
-    ``tau = D / v``; at standstill (``v < 0.1 m/s``) or with ``D <= 0`` the term is 0.
-    """
-    mu = math.log(mode_s) + sigma * sigma  # the lognormal's mode is exp(mu - sigma^2)
-    peak = math.exp(-((math.log(mode_s) - mu) ** 2) / (2 * sigma * sigma)) / mode_s
-    if isinstance(D, np.ndarray) or isinstance(v, np.ndarray):
-        D = np.asarray(D, dtype=float)
-        v = np.asarray(v, dtype=float)
-        ok = (v >= _V_EPS) & (D > 0.0)
-        tau = np.where(ok, D / np.where(ok, v, 1.0), 1.0)
-        lt = np.log(tau) - mu
-        return np.where(ok, np.exp(-lt * lt / (2 * sigma * sigma)) / tau / peak, 0.0)
-    if v < _V_EPS or D <= 0.0:
-        return 0.0
-    tau = D / v
-    lt = math.log(tau) - mu
-    return math.exp(-lt * lt / (2 * sigma * sigma)) / tau / peak
-
-
 def reward_terms(D, v, u, u_prev, dt: float, collided, v_ref: float, w: RewardConfig) -> RewardTerms:
     """The reward and its parts for floats or arrays; ``w`` must be resolved (:meth:`RewardConfig.resolve`)."""
-    if w.jerk_scale is None or w.alive is None:
-        raise ValueError("reward_terms needs a resolved RewardConfig (call RewardConfig.resolve(u_min, u_max, dt))")
     arrays = any(isinstance(x, np.ndarray) for x in (D, v, u))
-    ev = (v - v_ref) / w.speed_scale
-    speed = np.exp(-ev * ev) if arrays else math.exp(-ev * ev)
-    if w.headway_mode_s is not None:
-        m = w.headway_mode_s
-        free = 2.0 * m if w.free_headway_s is None else w.free_headway_s
-        hw = headway_term(D, v, m, w.headway_sigma)
-        if arrays:
-            tau = np.divide(D, v, out=np.full(np.shape(v), np.inf), where=np.asarray(v) >= _V_EPS)
-            speed = np.maximum(hw, speed * np.clip((tau - m) / (free - m), 0.0, 1.0))
-        else:
-            tau = D / v if v >= _V_EPS else math.inf
-            speed = max(hw, speed * min(max((tau - m) / (free - m), 0.0), 1.0))
-    efficiency = w.efficiency * speed
-    j = (u - u_prev) / dt / w.jerk_scale
-    jerk_term = -w.jerk * j * j
-    collision_term = -w.collision * collided
-    alive = w.alive + 0.0 * efficiency if arrays else w.alive
-    return RewardTerms(alive + efficiency + jerk_term + collision_term, efficiency, jerk_term, collision_term, alive)
+    if arrays:
+        D, v, u = (np.asarray(x, dtype=float) for x in (D, v, u))
+    w_eff, scale, m, sig, free, w_j, j_scale, w_c, alive = reward_weights(w)
+    return reward_value(D, v, u, u_prev, dt, collided, v_ref, w_eff, scale, m, sig, free, w_j, j_scale, w_c, alive)
 
 
-__all__ = ["ZHU_SIGMA", "RewardConfig", "RewardTerms", "headway_term", "reward_terms"]
+__all__ = ["ZHU_SIGMA", "RewardConfig", "RewardTerms", "headway_term", "reward_terms", "reward_value", "reward_weights"]

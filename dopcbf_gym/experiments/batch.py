@@ -1,10 +1,9 @@
 """The same experiment as :func:`dopcbf_gym.experiments.runner.run_experiment`, on ``N`` roads at once.
 
-A small loop over time on arrays with a leading road axis: the paper's nominal controller
-(:func:`clf_unconstrained`, bounded), the filter's step (:func:`~dopcbf_gym.filter_step.decide`
-and :func:`~dopcbf_gym.filter_step.observe`, as the wrapper and the batched engine), the
-plant (:meth:`ACCModel.step`, RK4 on :meth:`RoadBatch.grade`), :func:`true_barrier` and
-:func:`reward_terms`. The
+One call of the compiled kernel (:func:`dopcbf_gym.kernel.study_rows`, in parallel over the
+roads): on each road, the paper's nominal controller (:func:`clf_minimiser`, bounded), the
+filter's decision and observer (the wrapper's and the batched engine's formulas), the plant
+(RK4 on the road's knots) and ``h_true``; the reward is :func:`reward_terms` on the records. The
 recording convention is that of :func:`dopcbf_gym.rollout.rollout` (state after the step,
 input applied during it, barrier at the decision), so each road's record is a
 :class:`Trajectory` that :func:`dopcbf_gym.metrics.summarize` reads like any other. Roads are
@@ -19,15 +18,17 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from dopcbf_gym.agents.nominal import clf_unconstrained
-from dopcbf_gym.barriers import ACCBarrier, CBFGains, true_barrier
+from dopcbf_gym.barriers import CBFGains
+from dopcbf_gym.envs.graded_acc import GradedACCConfig
 from dopcbf_gym.envs.rewards import RewardConfig, reward_terms
 from dopcbf_gym.experiments.runner import ExperimentConfig, effective_gains
-from dopcbf_gym.filter_step import closed_form, decide, observe
+from dopcbf_gym.filter_step import build_filter
+from dopcbf_gym.kernel import ROW, study_rows
 from dopcbf_gym.model import ACCModel
-from dopcbf_gym.observer import RoadGradeObserver, theta_from_disturbance
+from dopcbf_gym.observer import theta_from_disturbance
 from dopcbf_gym.roads import RoadBatch, RoadProfile
 from dopcbf_gym.rollout import Trajectory
+from dopcbf_gym.vector.engine import kernel_params
 
 #: what the batch records per step (float unless noted); ``full=True`` adds :data:`EXTRA`
 CORE = ("D", "v", "u", "h_true")
@@ -57,54 +58,40 @@ def simulate_batch(
         gains = effective_gains(cfg.gains, cfg.preset, worst, cfg.v_max, cfg.params.g)
     model = ACCModel(cfg.params)
     p = model.params
-    barrier = ACCBarrier(cfg.layer, model, gains)
-    informed = barrier.uses_observer
     n, steps, dt = batch.n, cfg.steps, cfg.dt
-    u_min, u_max = float(p.u_min), float(p.u_max)
-    D = np.full(n, float(cfg.initial_gap))
-    v = np.full(n, float(cfg.initial_speed))
-    s = np.zeros(n)
-    v_lead = np.full(n, float(cfg.leader_speed))
-    observer = RoadGradeObserver(model, gains.observer_gain, dt, omega=gains.omega, kappa_max=gains.kappa_max)
-    observer.reset(v)
-    project = closed_form(u_min, u_max)
-    zero = np.zeros(n)
-
+    parts = build_filter(cfg.layer, model, gains, None, None, dt, warn=False)
+    env_cfg = GradedACCConfig(params=cfg.params, dt=dt, substeps=cfg.substeps, reward=RewardConfig.paper())
+    params = kernel_params(env_cfg, cfg.layer, parts, 1e-6, 0.0, clf=cfg.clf)
+    params["monitor"] = False  # the study does not report the envelope monitor
+    rows = np.zeros(n, ROW)
+    rows["D"], rows["v"], rows["v_obs"], rows["v_lead"] = (
+        cfg.initial_gap,
+        cfg.initial_speed,
+        cfg.initial_speed,
+        cfg.leader_speed,
+    )
+    rows["z"] = -parts.observer.gain_d * rows["v"]
+    rows["error_bound"] = parts.observer.e0_bound
+    rows["hold"] = rows["road_ok"] = True
+    rows["lead_n"], rows["lead_max"] = 1, np.inf
     names = CORE + (EXTRA if full else ())
-    rec = {k: np.empty((n, steps)) for k in names}
-    intervened = np.empty((n, steps), dtype=bool)
-    feasible = np.empty((n, steps), dtype=bool)
-    for k in range(steps):
-        # the paper's nominal controller (CLF minimiser, bounded), then the filter's step
-        u_nom = np.clip(clf_unconstrained(v, observer.d_hat if informed else zero, model, cfg.clf), u_min, u_max)
-        dec = decide(cfg.layer, barrier, None, D, v, v_lead, observer.d_hat, u_nom, True, project, 1e-6)
-        u, terms = dec.u, dec.terms
-        D, v, s, v_lead = model.step(D, v, s, v_lead, u, dt, batch.grade, cfg.substeps)
-        observe(observer, None, None, u, v, True)
-        d_hat = observer.d_hat
-        theta = batch.grade(s)
-        rec["D"][:, k] = D
-        rec["v"][:, k] = v
-        rec["u"][:, k] = u
-        rec["h_true"][:, k] = true_barrier(D, v, theta, model)
-        intervened[:, k] = dec.intervened
-        feasible[:, k] = dec.feasible
-        if full:
-            rec["s"][:, k] = s
-            rec["u_agent"][:, k] = u_nom
-            rec["theta"][:, k] = theta
-            rec["d_hat"][:, k] = d_hat
-            rec["h"][:, k] = terms.h
-            rec["iota"][:, k] = terms.iota
+    rec = np.empty((n, steps, 4))
+    flags = np.empty((n, steps, 2), dtype=bool)
+    extra = np.empty((n, steps, len(EXTRA)) if full else (n, 1, len(EXTRA)))
+    study_rows(rows, params, batch.tables(), steps, rec, flags, extra, full)
+    columns = {name: rec[:, :, k] for k, name in enumerate(CORE)}
+    if full:
+        columns.update({name: extra[:, :, k] for k, name in enumerate(EXTRA)})
+    intervened, feasible = flags[:, :, 0], flags[:, :, 1]
 
     t = dt * np.arange(1, steps + 1)
     solve_time = np.full(steps, math.nan)
     w = RewardConfig.paper().resolve(float(p.u_min), float(p.u_max), dt)  # as the runner's env (task "paper")
     out = []
     for i in range(n):
-        hit = np.flatnonzero(rec["D"][i] <= 0.0)
+        hit = np.flatnonzero(columns["D"][i] <= 0.0)
         end = int(hit[0]) + 1 if len(hit) else steps
-        data = {key: rec[key][i, :end] for key in names}
+        data = {key: columns[key][i, :end] for key in names}
         data["t"] = t[:end]
         data["intervened"] = intervened[i, :end]
         data["feasible"] = feasible[i, :end]

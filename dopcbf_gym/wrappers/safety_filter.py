@@ -14,9 +14,11 @@ from dopcbf_gym.barriers import CBFGains
 from dopcbf_gym.envelope import (
     DesignEnvelope,
     EnvelopeWarning,
+    MonitorState,
 )
-from dopcbf_gym.filter_step import build_filter, decide, initial_hold, observe
+from dopcbf_gym.filter_step import build_filter, decide, initial_hold
 from dopcbf_gym.interface import DeclaresRoad, SafetyInterface
+from dopcbf_gym.kernel import ROW, decide_one, filter_params, observe_one
 from dopcbf_gym.layers import LAYERS  # the one vocabulary of safety layers
 from dopcbf_gym.model import ACCModel
 from dopcbf_gym.qp import SOLVERS, ScalarFilterQP
@@ -105,8 +107,11 @@ class SafetyFilter(gym.Wrapper):
             self.layer, iface.acc_model if model is None else model, gains, envelope, fallback,
             iface.control_period, observer_discretization, "SafetyFilter",
         )  # fmt: skip
-        self.envelope, self.filter_model, self.gains, self.certified = parts[:4]
-        self.barrier, self.fallback, self.fallback_barrier, self.observer, self.monitor = parts[4:]
+        self.envelope, self.filter_model, self.gains, self.certified = (
+            parts.envelope, parts.model, parts.gains, parts.certified
+        )  # fmt: skip
+        self.barrier, self.fallback, self.fallback_barrier = parts.barrier, parts.fallback, parts.fallback_barrier
+        self.observer, self.monitor = parts.observer, parts.monitor
         self.solver = V.choice("solver", solver, SOLVERS)
         self.intervention_penalty = V.nonnegative("intervention_penalty", intervention_penalty)
         self.intervention_tol = V.nonnegative("intervention_tol", intervention_tol)
@@ -120,6 +125,10 @@ class SafetyFilter(gym.Wrapper):
             return float(res.u), bool(res.feasible), res.solve_time
 
         self._project = project
+        # the closed form runs compiled on this one row (the observer's and monitor's state live in it)
+        self._params = filter_params(self.layer, parts, float(pm.u_min), float(pm.u_max), iface.control_period,
+                                     self.intervention_tol)  # fmt: skip
+        self._row = np.zeros(1, ROW)
         self._needs_reset = True
         self._mon = self.monitor.initial()
         self._road_ok = True
@@ -134,7 +143,12 @@ class SafetyFilter(gym.Wrapper):
         self._mon = self.monitor.initial()
         self._road_ok = self._check_road()
         self._hold = initial_hold(self.envelope, self._road_ok, v)
-        info["safety_filter"] = self._filter_info(None, None, 0.0, 0.0, False, True, None, 0.0, self.layer)
+        ob = self.observer
+        self._row[0] = (D, v, 0.0, 0.0, 0.0, 0.0, ob.z, ob.d_hat, ob.v, ob.error_bound, *self._mon, self._hold,
+                        self._road_ok, 0, 0, 0, 0.0, 0.0)  # fmt: skip
+        info["safety_filter"] = self._filter_info(
+            None, None, 0.0, 0.0, False, True, math.nan, math.nan, 0.0, self.layer
+        )
         self.env.unwrapped.render_filter_state = info["safety_filter"]  # what the env's frame shows
         return obs, info
 
@@ -163,27 +177,43 @@ class SafetyFilter(gym.Wrapper):
         action_agent = np.array(action, dtype=np.float64, copy=True)  # never touch the caller's array
         u_ref = float(iface.action_to_accel(action_agent))  # validates shape and finiteness
         D, v, v_lead = iface.safety_measurement()
-        dec = decide(self.layer, self.barrier, self.fallback_barrier, D, v, v_lead, self.observer.d_hat, u_ref,
-                     self._hold, self._project, self.intervention_tol)  # fmt: skip
-        u, intervened = dec.u, dec.intervened
+        if self.solver == "closed_form":
+            u, feasible, intervened, h, iota, fb = decide_one(self._row, self._params, D, v, v_lead, u_ref)
+            solve_time = 0.0
+        else:  # the OSQP reference
+            dec = decide(self.layer, self.barrier, self.fallback_barrier, D, v, v_lead, self.observer.d_hat, u_ref,
+                         self._hold, self._project, self.intervention_tol)  # fmt: skip
+            u, feasible, intervened, fb, solve_time = (
+                dec.u,
+                dec.feasible,
+                dec.intervened,
+                dec.fallback_active,
+                dec.solve_time,
+            )
+            h, iota = dec.terms.h, dec.terms.iota
         action_applied = iface.accel_to_action(u) if intervened else action_agent
         obs, reward, terminated, truncated, info = self.env.step(action_applied)
         _, v_new, _ = iface.safety_measurement()
-        self._mon, self._hold = observe(self.observer, self.monitor, self._mon, u, v_new, self._road_ok)
+        ob = self.observer
+        ob.z, ob.d_hat, ob.error_bound, mon_d, mon_excess, mon_rate, hold = observe_one(
+            self._row, self._params, u, v_new
+        )  # fmt: skip
+        ob.v = v_new
+        self._mon, self._hold = MonitorState(mon_d, mon_excess, mon_rate), hold
         if self.intervention_penalty > 0.0 and intervened:
             reward = float(reward) - self.intervention_penalty * float(
                 np.abs(np.asarray(action_applied) - np.clip(action_agent, -1.0, 1.0)).sum()
             )
         info["safety_filter"] = self._filter_info(
-            action_agent, action_applied, u_ref, u, intervened, dec.feasible, dec.terms, dec.solve_time,
-            self.fallback if dec.fallback_active else self.layer,
+            action_agent, action_applied, u_ref, u, intervened, feasible, h, iota, solve_time,
+            self.fallback if fb else self.layer,
         )  # fmt: skip
         self.env.unwrapped.render_filter_state = info["safety_filter"]
         if terminated or truncated:
             self._needs_reset = True
         return obs, reward, terminated, truncated, info
 
-    def _filter_info(self, action_agent, action_applied, u_ref, u, intervened, feasible, terms, solve_time, active):
+    def _filter_info(self, action_agent, action_applied, u_ref, u, intervened, feasible, h, iota, solve_time, active):
         obs_ = self.observer
         return {
             "layer": self.layer,
@@ -198,8 +228,8 @@ class SafetyFilter(gym.Wrapper):
             "u_applied": u,
             "intervened": intervened,
             "feasible": feasible,
-            "h": math.nan if terms is None else float(terms.h),
-            "iota": math.nan if terms is None else float(terms.iota),
+            "h": h,
+            "iota": iota,
             "d_hat": obs_.d_hat,
             "theta_hat": obs_.theta_hat,
             "error_bound": obs_.error_bound,
