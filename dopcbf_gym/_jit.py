@@ -188,14 +188,18 @@ _SOURCES = ("_jit", "model", "roads", "barriers", "qp", "observer", "envelope", 
 def cache_dir() -> Path:
     """Where the compiled code is cached: ``$DOPCBF_CACHE_DIR`` (default ``~/.cache/dopcbf_gym``)
     / ``numba-<digest of numba's version and every source compiled>``."""
-    root = Path(__file__).resolve().parent
-    h = hashlib.sha256(numba.__version__.encode())
-    for name in _SOURCES:
-        h.update((root / f"{name}.py").read_bytes())
     base = os.environ.get("DOPCBF_CACHE_DIR") or os.path.join(
         os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "dopcbf_gym"
     )
-    return Path(base) / f"numba-{h.hexdigest()[:16]}"
+    return Path(base) / f"numba-{source_digest(Path(__file__).resolve().parent)}"
+
+
+def source_digest(root: Path) -> str:
+    """A digest of numba's version and the package's compiled sources under ``root``."""
+    h = hashlib.sha256(numba.__version__.encode())
+    for name in _SOURCES:
+        h.update((root / f"{name}.py").read_bytes())
+    return h.hexdigest()[:16]
 
 
 def compiled(fn, parallel: bool = False):
@@ -218,6 +222,7 @@ def compiled(fn, parallel: bool = False):
 __all__ = [
     "cache_dir",
     "compiled",
+    "source_digest",
     "absolute",
     "clip",
     "exp",

@@ -36,7 +36,7 @@ from dopcbf_gym.envelope import MonitorState
 from dopcbf_gym.filter_step import FilterParts, decide_closed_form, observe_row
 from dopcbf_gym.interface import piecewise_accel_to_action, piecewise_action_to_accel
 from dopcbf_gym.model import rk4_step
-from dopcbf_gym.roads import grade_at, grade_rows, knot_grade, knot_grade_many
+from dopcbf_gym.roads import grade_at, grade_rows, knot_grade_many
 from dopcbf_gym.task import SWITCH_TOL_S, leader_speed_limit, reward_value, reward_weights
 
 f8, i8, b1 = np.float64, np.int64, np.bool_
@@ -194,7 +194,7 @@ def study_row(r, P, road, steps, rec, rec_b, extra, full):
         v_prev = r["v_obs"]
         _move(r, P, u, 0.0, road)
         _observe(r, P, v_prev, u)
-        theta = knot_grade(road[0], road[1], road[2], r["s"])
+        theta = grade_at(road, r["s"])
         rec[k, 0], rec[k, 1], rec[k, 2] = r["D"], r["v"], u
         rec[k, 3] = true_barrier_value(r["D"], r["v"], theta, P["T"], P["mu"], P["g"])
         rec_b[k, 0], rec_b[k, 1] = intervened, feasible

@@ -12,8 +12,6 @@ reference) between :func:`~dopcbf_gym.filter_step.filter_terms` and the kernel.
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import numpy as np
 
 from dopcbf_gym import _validate as V
@@ -33,30 +31,48 @@ from dopcbf_gym.roads import RoadBatch, RoadProfile
 FILTERS = LAYERS  # the one vocabulary: dopcbf_gym.layers
 
 
-class StepResult(NamedTuple):
-    """Per-row results of one batched step (arrays of shape ``(N,)`` unless noted)."""
+#: StepResult's names -> the kernel's OUT fields (``None``: a filter field, absent without a filter)
+_FIELDS = {
+    "reward": "reward", "collided": "collided", "u": "u", "jerk": "jerk", "efficiency_term": "efficiency",
+    "jerk_term": "jerk_term", "collision_term": "collision_term", "alive_term": "alive_term", "theta": "theta",
+    "h_true": "h_true",
+}  # fmt: skip
+_FILTER_FIELDS = {
+    "action_applied": "action_applied", "u_agent": "u_ref", "u_filter": "u_filter", "intervened": "intervened",
+    "feasible": "feasible", "h": "h", "iota": "iota", "fallback_active": "fallback_active",
+}  # fmt: skip
 
-    reward: np.ndarray
-    collided: np.ndarray  # bool
-    u: np.ndarray  # acceleration the plant received [m/s^2]
-    jerk: np.ndarray  # [m/s^3]
-    efficiency_term: np.ndarray
-    jerk_term: np.ndarray
-    collision_term: np.ndarray
-    alive_term: np.ndarray
-    theta: np.ndarray  # true grade at the new position [rad]
-    h_true: np.ndarray  # [m]
-    # the safety filter (None when the engine has no filter)
-    action_agent: np.ndarray | None  # (N,) normalised
-    action_applied: np.ndarray | None  # (N,) normalised
-    u_agent: np.ndarray | None  # [m/s^2]
-    u_filter: np.ndarray | None  # the filter's solution [m/s^2] (what the observer is told)
-    intervened: np.ndarray | None
-    feasible: np.ndarray | None
-    h: np.ndarray | None  # the layer's barrier at the decision [m]
-    iota: np.ndarray | None
-    assumptions_hold: np.ndarray | None = None  # bool: the envelope's assumptions hold (after the step)
-    fallback_active: np.ndarray | None = None  # bool: the fallback layer made this step's decision
+
+class StepResult:
+    """Per-row results of one batched step (arrays of shape ``(N,)``), read by name from the kernel's
+    output (:data:`~dopcbf_gym.kernel.OUT`, a copy: valid after later steps).
+
+    | name | unit | meaning |
+    | --- | --- | --- |
+    | `reward`, `efficiency_term`, `jerk_term`, `collision_term`, `alive_term` | - | the reward and its parts |
+    | `collided` | bool | `D <= 0` after the step |
+    | `u` | m/s^2 | acceleration the plant received |
+    | `jerk` | m/s^3 | `(u - u_prev) / dt` |
+    | `theta`, `h_true` | rad, m | true grade at the new position, true barrier |
+    | `action_agent`, `action_applied` | - | normalised actions (filter only; `None` without) |
+    | `u_agent`, `u_filter` | m/s^2 | the agent's acceleration, the filter's solution (what the observer is told) |
+    | `intervened`, `feasible`, `fallback_active`, `assumptions_hold` | bool | the filter's decision, the envelope after the step |
+    | `h`, `iota` | m, m/s | the layer's barrier at the decision and its observer-error term |
+    """
+
+    __slots__ = ("_out", "action_agent", "assumptions_hold")
+
+    def __init__(self, out: np.ndarray, action_agent: np.ndarray | None, assumptions_hold: np.ndarray | None):
+        self._out = out
+        self.action_agent = action_agent
+        self.assumptions_hold = assumptions_hold
+
+    def __getattr__(self, name: str):
+        if name in _FIELDS:
+            return self._out[_FIELDS[name]]
+        if name in _FILTER_FIELDS:
+            return None if self.action_agent is None else self._out[_FILTER_FIELDS[name]]
+        raise AttributeError(f"StepResult has no field {name!r}")
 
 
 class BatchedACC:
@@ -245,16 +261,9 @@ class BatchedACC:
         if given:
             self._osqp_decisions(action, np.ones(self.n, dtype=bool) if active is None else active)
         step_rows(self.rows, self.params, self.roads.tables(), self._lead_t, self._lead_a, action, out, given)
-        o = out.copy()  # arrays handed out stay valid after the next step
         if self.layer is None:
-            return StepResult(o["reward"], o["collided"], o["u"], o["jerk"], o["efficiency"], o["jerk_term"],
-                              o["collision_term"], o["alive_term"], o["theta"], o["h_true"], *(None,) * 8)  # fmt: skip
-        return StepResult(
-            o["reward"], o["collided"], o["u"], o["jerk"], o["efficiency"], o["jerk_term"], o["collision_term"],
-            o["alive_term"], o["theta"], o["h_true"], action_agent=action.copy(), action_applied=o["action_applied"],
-            u_agent=o["u_ref"], u_filter=o["u_filter"], intervened=o["intervened"], feasible=o["feasible"],
-            h=o["h"], iota=o["iota"], assumptions_hold=self._field("hold"), fallback_active=o["fallback_active"],
-        )  # fmt: skip
+            return StepResult(out.copy(), None, None)  # a copy: arrays handed out stay valid after the next step
+        return StepResult(out.copy(), action.copy(), self.rows["hold"].copy())
 
     def _osqp_decisions(self, action: np.ndarray, active: np.ndarray) -> None:
         """The OSQP reference: the rows' barrier rows (:func:`filter_terms`), one OSQP solve per active row."""

@@ -14,6 +14,7 @@ from dopcbf_gym.barriers import CBFGains
 from dopcbf_gym.envs.graded_acc import GradedACCConfig, GradedACCEnv
 from dopcbf_gym.layers import LAYERS, layer_argument, warn_deprecated
 from dopcbf_gym.model import ACCModel
+from dopcbf_gym.observer import theta_from_disturbance
 from dopcbf_gym.vector.engine import BatchedACC, StepResult
 
 _MODES = {m.value: m for m in AutoresetMode}
@@ -123,6 +124,8 @@ class GradedACCVectorEnv(VectorEnv):
         self._all = np.ones(n, dtype=bool)
         self._all.flags.writeable = False
         self._layer_arr = np.full(n, self.layer, dtype=object)
+        fp = self.engine.filter_model.params
+        self._theta_hat_limits = (fp.g, fp.theta_max)
         self._layer_arr.flags.writeable = False
         self._nan = np.full(n, np.nan)
         self._nan.flags.writeable = False
@@ -247,6 +250,7 @@ class GradedACCVectorEnv(VectorEnv):
         """The info dict; ``res=None`` is a reset; ``reset_rows`` were just reset (reset values there)."""
         eng = self.engine
         n = self.num_envs
+        st = eng.rows.copy()  # one snapshot of the rows' state: every array below is a view of it
         fresh = res is None or reset_rows is not None
         if fresh:
             theta, h_true = eng.measure()
@@ -268,14 +272,14 @@ class GradedACCVectorEnv(VectorEnv):
             "collision": at_reset(None if res is None else res.collided, False, bool),
             "theta": theta,
             "d": eng.plant.disturbance(theta),
-            "D": eng.D,
-            "v": eng.v,
-            "v_lead": eng.v_lead,
-            "s": eng.s,
-            "t": eng.t,
+            "D": st["D"],
+            "v": st["v"],
+            "v_lead": st["v_lead"],
+            "s": st["s"],
+            "t": st["t"],
             "u": at_reset(None if res is None else res.u, 0.0),
             "jerk": at_reset(None if res is None else res.jerk, 0.0),
-            "headway": np.divide(eng.D, eng.v, out=np.full(n, np.inf), where=eng.v > 0.0),
+            "headway": np.divide(st["D"], st["v"], out=np.full(n, np.inf), where=st["v"] > 0.0),
             "leader": self._leader_kinds.copy(),
             "reward_terms": {
                 "efficiency": at_reset(None if res is None else res.efficiency_term, 0.0),
@@ -300,17 +304,17 @@ class GradedACCVectorEnv(VectorEnv):
                 "feasible": at_reset(None if f is None else f.feasible, True, bool),
                 "h": at_reset(None if f is None else f.h, np.nan),
                 "iota": at_reset(None if f is None else f.iota, np.nan),
-                "d_hat": eng.d_hat,
-                "theta_hat": eng.theta_hat,
-                "error_bound": eng.error_bound,
+                "d_hat": st["d_hat"],
+                "theta_hat": theta_from_disturbance(st["d_hat"], *self._theta_hat_limits),
+                "error_bound": st["error_bound"],
                 "solve_time": self._nan,  # not timed per env (see `dopcbf bench`)
                 "active_layer": self._layer_arr
                 if f is None or eng.fallback is None
                 else np.where(f.fallback_active, eng.fallback, self._layer_arr),
-                "assumptions_hold": eng.hold.copy(),
+                "assumptions_hold": st["hold"],
                 "certified": np.full(self.num_envs, eng.certified),
-                "road_in_envelope": eng.road_ok.copy(),
-                "disturbance_rate": np.array(eng.mon.rate, dtype=float),
+                "road_in_envelope": st["road_ok"],
+                "disturbance_rate": st["mon_rate"],
             }
         return _with_mask(info, self._all if mask is None else mask)
 

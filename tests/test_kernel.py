@@ -1,0 +1,176 @@
+"""The compiled kernel: the same formulas compiled and interpreted, serial and parallel, cached on disk."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from numba import njit
+
+from dopcbf_gym import _jit as J
+from dopcbf_gym import kernel as K
+from dopcbf_gym.envs.graded_acc import GradedACCConfig
+from dopcbf_gym.envs.leaders import draw_plan
+from dopcbf_gym.filter_step import build_filter
+from dopcbf_gym.model import ACCModel
+from dopcbf_gym.roads import ConstantGrade, KnotRoad, RoadBatch, knot_grade, random_road
+
+
+def _problem(n: int, layer: str | None, fallback: str | None, seed: int = 0, leader: str = "braking"):
+    """``n`` rows on mixed roads, random states inside and outside the safe set, scheduled leaders."""
+    rng = np.random.default_rng(seed)
+    cfg = GradedACCConfig(leader={"kind": leader})
+    parts = build_filter(layer or "dopcbf", ACCModel(cfg.params), None, None, fallback, cfg.dt, warn=False)
+    params = K.kernel_params(cfg, layer, parts, 1e-6, 0.3)
+    roads = [
+        random_road(rng, theta_max=0.15) if i % 3 else (ConstantGrade(-0.1) if i % 2 else KnotRoad([0, 50, 90], [0, 0.2, -0.2]))
+        for i in range(n)
+    ]  # fmt: skip
+    batch = RoadBatch(roads)
+    rows = np.zeros(n, K.ROW)
+    rows["D"] = rng.uniform(1.0, 120.0, n)
+    rows["v"] = rows["v_obs"] = rng.uniform(0.0, 35.0, n)
+    rows["v_lead"] = rng.uniform(0.0, 30.0, n)
+    rows["d_hat"] = rng.uniform(-1.5, 1.5, n)
+    rows["z"] = rows["d_hat"] - parts.observer.gain_d * rows["v"]
+    rows["error_bound"] = 1.0
+    rows["mon_d"], rows["mon_rate"] = np.nan, np.nan
+    rows["hold"] = rng.uniform(size=n) < 0.5  # half the rows with the fallback acting
+    rows["road_ok"] = True
+    plans = [draw_plan(cfg.leader, np.random.default_rng([seed, i])) for i in range(n)]
+    lead_t = np.concatenate([np.asarray(p.times, dtype=float) for p in plans])
+    lead_a = np.concatenate([np.asarray(p.acc, dtype=float) for p in plans])
+    rows["lead_lo"] = np.concatenate([[0], np.cumsum([len(p.times) for p in plans])[:-1]])
+    rows["lead_n"] = [len(p.times) for p in plans]
+    rows["lead_min"] = [p.min_speed for p in plans]
+    rows["lead_max"] = [p.max_speed for p in plans]
+    return rows, params, batch, lead_t, lead_a, rng
+
+
+def _interpreted_step(rows, params, batch, lead_t, lead_a, action):
+    """The same engine_row, run by Python (floats, numpy records) with the roads as callables."""
+    out = np.zeros(len(rows), K.OUT)
+    for i in range(len(rows)):
+        K.engine_row(rows[i], params[0], batch.roads[i], lead_t, lead_a, float(action[i]), False, out[i])
+    return out
+
+
+@pytest.mark.parametrize(
+    ("layer", "fallback"), [("dopcbf", None), ("docbf", "robust"), ("none", "robust"), (None, None), ("cbf", None)]
+)
+def test_compiled_step_equals_the_interpreted_formulas(layer, fallback):
+    rows, params, batch, lead_t, lead_a, rng = _problem(24, layer, fallback)
+    rows_py = rows.copy()
+    for _ in range(30):  # 3 s of mixed braking, cruising and full throttle
+        action = rng.uniform(-1.0, 1.0, len(rows))
+        out = np.zeros(len(rows), K.OUT)
+        K.step_rows(rows, params, batch.tables(), lead_t, lead_a, action, out)
+        out_py = _interpreted_step(rows_py, params, batch, lead_t, lead_a, action)
+        for name in K.OUT.names:
+            np.testing.assert_allclose(out[name].astype(float), out_py[name].astype(float), rtol=1e-12, atol=1e-12,
+                                       err_msg=name)  # fmt: skip
+        for name in K.ROW.names:
+            np.testing.assert_allclose(rows[name].astype(float), rows_py[name].astype(float), rtol=1e-12, atol=1e-12,
+                                       err_msg=name)  # fmt: skip
+    if layer not in (None, "none"):  # the filter acted on some rows, not on all
+        assert 0 < out["intervened"].sum() < len(rows)
+
+
+def test_parallel_step_equals_the_serial_one_bit_for_bit():
+    rows, params, batch, lead_t, lead_a, rng = _problem(2 * K.PARALLEL_MIN_ROWS, "dopcbf", "robust")
+    rows_s = rows.copy()
+    tables = batch.tables()
+    for _ in range(5):
+        action = rng.uniform(-1.0, 1.0, len(rows))
+        out_p, out_s = np.zeros(len(rows), K.OUT), np.zeros(len(rows), K.OUT)
+        K.step_rows_parallel(rows, params, *tables, lead_t, lead_a, action, False, out_p)
+        K.step_rows_serial(rows_s, params, *tables, lead_t, lead_a, action, False, out_s)
+        assert out_p.tobytes() == out_s.tobytes()
+    assert rows.tobytes() == rows_s.tobytes()
+
+
+def test_study_rows_equal_the_interpreted_study_row():
+    rows, params, batch, *_ = _problem(6, "dopcbf", None, seed=3, leader="constant")
+    params["clf_v_ref"], params["clf_gamma"], params["clf_p"], params["monitor"] = 25.0, 1.0, 1000.0, False
+    steps = 50
+    rec, flags, extra = np.zeros((6, steps, 4)), np.zeros((6, steps, 2), bool), np.zeros((6, steps, 6))
+    rows_py = rows.copy()
+    K.study_rows(rows, params, batch.tables(), steps, rec, flags, extra, True)
+    for i in range(6):
+        r_rec, r_flags, r_extra = np.zeros((steps, 4)), np.zeros((steps, 2), bool), np.zeros((steps, 6))
+        K.study_row(rows_py[i], params[0], batch.roads[i], steps, r_rec, r_flags, r_extra, True)
+        np.testing.assert_allclose(rec[i], r_rec, rtol=1e-12, atol=1e-12)
+        np.testing.assert_array_equal(flags[i], r_flags)
+        np.testing.assert_allclose(extra[i], r_extra, rtol=1e-12, atol=1e-12)
+
+
+def test_knot_grade_compiled_equals_python_on_floats_and_arrays():
+    road = KnotRoad([0.0, 10.0, 35.0, 36.0], [0.0, 0.1, -0.05, 0.02])
+    s = np.concatenate([[-5.0, 0.0, 10.0, 35.0, 36.0, 1e6], np.random.default_rng(0).uniform(-1, 40, 500)])
+    vec = road.grade(s)
+    for x, y in zip(s, vec, strict=True):
+        assert road.grade(float(x)) == pytest.approx(y, abs=1e-15)
+    assert road.grade(-5.0) == 0.0 and road.grade(1e6) == 0.02  # held exactly beyond the end knots
+    compiled = njit(lambda sk, tk, x: knot_grade(sk, tk, True, x))
+    assert compiled(road.s_knots, road.theta_knots, 20.0) == pytest.approx(road.grade(20.0), abs=1e-15)
+
+
+def test_primitives_agree_for_floats_arrays_and_compiled_code():
+    @njit
+    def f(c, a, b):
+        return J.where(c, a, b) + J.maximum(a, b) - J.minimum(a, b) + J.clip(a, -1.0, 1.0) + J.absolute(b) + J.sin(a)
+
+    for a, b in [(0.3, -2.0), (-4.0, 1.5), (2.0, 2.0)]:
+        for c in (True, False):
+            py = f.py_func(c, a, b)
+            assert f(c, a, b) == pytest.approx(py, abs=1e-15)
+            arr = f.py_func(np.array([c]), np.array([a]), np.array([b]))
+            assert arr.shape == (1,) and arr[0] == pytest.approx(py, abs=1e-15)
+    assert J.logical_not(True) is False and J.isfinite(math.nan) is False
+    np.testing.assert_array_equal(J.logical_not(np.array([True, False])), [False, True])
+
+
+_CHILD = """
+import json, time
+t0 = time.perf_counter()
+import dopcbf_gym.kernel as K
+K.warmup()
+fns = [K.step_rows_serial, K.study_rows_serial, K.decide_one, K.observe_one, K.env_step]
+print(json.dumps({"hits": sum(sum(f.stats.cache_hits.values()) for f in fns),
+                  "misses": sum(sum(f.stats.cache_misses.values()) for f in fns),
+                  "dir": str(K.J.cache_dir()), "s": time.perf_counter() - t0}))
+"""
+
+
+def test_compiled_code_is_cached_on_disk_and_loaded_by_the_next_process(tmp_path):
+    env = {**os.environ, "DOPCBF_CACHE_DIR": str(tmp_path)}
+
+    def child():
+        done = subprocess.run([sys.executable, "-c", _CHILD], env=env, capture_output=True, text=True, check=True)
+        return json.loads(done.stdout.strip().splitlines()[-1])
+
+    first, second = child(), child()
+    assert first["dir"].startswith(str(tmp_path)) and first["dir"] == second["dir"]
+    assert first["misses"] > 0 and first["hits"] == 0  # compiled, and written to the folder
+    assert any(p.suffix == ".nbi" for p in tmp_path.rglob("*"))
+    assert second["hits"] >= 5 and second["misses"] == 0  # every kernel loaded from the disk cache
+
+
+def test_cache_folder_changes_with_any_compiled_source(tmp_path, monkeypatch):
+    import shutil
+    from pathlib import Path
+
+    root = Path(J.__file__).parent
+    fake = tmp_path / "pkg"
+    for name in J._SOURCES:
+        (fake / name).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(root / f"{name}.py", fake / f"{name}.py")
+    monkeypatch.setenv("DOPCBF_CACHE_DIR", str(tmp_path / "cache"))
+    before = J.source_digest(fake)
+    (fake / "barriers.py").write_text((fake / "barriers.py").read_text() + "\n# an edit\n")
+    assert J.source_digest(fake) != before
