@@ -1,4 +1,5 @@
-"""``dopcbf perf``: speed benchmarks (scalar env, wrapper, batched engine, PPO, many-road study).
+"""``dopcbf perf``: speed benchmarks (scalar env, wrapper, batched engine, PPO, kernel compile
+time, many-road study), each against a CartPole-v1 step timed in the same run, and the targets.
 
 Speed only; the RL benchmark (shielded vs unshielded agents) is ``dopcbf benchmark``. The
 old name ``dopcbf bench`` is a deprecated alias (:mod:`dopcbf_gym.commands.bench`).
@@ -11,17 +12,17 @@ import os
 
 from dopcbf_gym.commands._args import positive_int, prepare_out_file, removed_on_error
 
-HELP = "speed benchmarks: env step, wrapper overhead, batched engine, PPO throughput, 1000-road study"
+HELP = "speed benchmarks vs a CartPole-v1 step: env, filter, batched engine, PPO, kernel compile, 1000-road study"
 DOCS = "docs/vector-bench.md"
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    from dopcbf_gym.perf import FIGURES
+    from dopcbf_gym.perf import DEFAULT_FIGURES, FIGURES
 
     parser.add_argument(
         "--figures",
         nargs="+",
-        default=["scalar", "batched", "ppo", "study"],
+        default=list(DEFAULT_FIGURES),
         choices=FIGURES,
         help="which figures to measure (curves: the PPO learning curves, also --curves)",
     )
@@ -33,7 +34,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
         default="results/perf/perf.json",
         help="JSON output (written atomically); its directory gets the figures' files",
     )
-    parser.add_argument("--table", default=None, help="also write the Markdown table here (default: not written)")
+    parser.add_argument(
+        "--table",
+        default=None,
+        help="also write the Markdown tables here, e.g. docs/vector-bench.md (default: not written)",
+    )
     parser.add_argument(
         "--study-fn",
         default=None,
