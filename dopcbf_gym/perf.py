@@ -340,18 +340,29 @@ def bench_study(
 
 
 # --- (f): compile and cached-load time of the compiled kernel, import time ----------------------
-#: run in a fresh interpreter: times ``import <module>`` (+ ``<module>.<call>()``) from inside
+#: run in a fresh interpreter: times ``import <module>`` (+ ``<module>.<call>()``) from inside.
+#: A module counts as absent unless it is a file of its own package's directory: setuptools'
+#: editable finder would otherwise find a submodule missing here in the installed checkout
+#: (a git worktree would time another tree's kernel). The check imports nothing.
 _CHILD = """
-import importlib, json, sys, time
+import importlib, importlib.util, json, sys, time
+from importlib.machinery import PathFinder
+
+def located(name):
+    parts = name.split(".")
+    spec = importlib.util.find_spec(parts[0])
+    for i in range(1, len(parts)):
+        if spec is None or spec.submodule_search_locations is None:
+            return False
+        spec = PathFinder.find_spec(".".join(parts[: i + 1]), list(spec.submodule_search_locations))
+    return spec is not None
+
 name, call = sys.argv[1], sys.argv[2]
-t0 = time.perf_counter()
-try:
-    mod = importlib.import_module(name)
-except ModuleNotFoundError as exc:
-    if exc.name is None or not (name == exc.name or name.startswith(exc.name + ".")):
-        raise
+if not located(name):
     print(json.dumps({"absent": True}))
     sys.exit(0)
+t0 = time.perf_counter()
+mod = importlib.import_module(name)
 if call:
     getattr(mod, call)()
 print(json.dumps({"absent": False, "seconds": time.perf_counter() - t0}))
@@ -383,30 +394,37 @@ def child_seconds(module: str, call: str, cache_dir: str, timeout: float = 600.0
     return None if out["absent"] else float(out["seconds"])
 
 
-def _compile_repeat() -> dict[str, float | None]:
-    """One repeat of (f) in a fresh empty cache directory: the kernel's first import + warmup
-    (compiles), the same again (loads the cache), then a plain ``import dopcbf_gym``."""
+def _kernel_times(cache_dir: str) -> dict[str, Any]:
+    """The kernel's first import + ``warmup()`` in the empty ``cache_dir`` (compiles), then the
+    same again (loads the cache) [s]; or ``{"status": why not}``."""
+    try:
+        first = child_seconds(KERNEL_MODULE, "warmup", cache_dir)
+        if first is None:
+            return {"status": NO_KERNEL}
+        return {"first_s": first, "cached_s": child_seconds(KERNEL_MODULE, "warmup", cache_dir)}
+    except (RuntimeError, subprocess.TimeoutExpired) as exc:
+        return {"status": f"failed: {exc}"}
+
+
+def _compile_repeat() -> dict[str, Any]:
+    """One repeat of (f) in a fresh empty cache directory: the kernel's times, then a plain
+    ``import dopcbf_gym`` (with the cache the kernel left, as a user's second session has)."""
     with tempfile.TemporaryDirectory(prefix="dopcbf-cache-") as cache:
-        first = child_seconds(KERNEL_MODULE, "warmup", cache)
-        cached = None if first is None else child_seconds(KERNEL_MODULE, "warmup", cache)
-        return {"first_s": first, "cached_s": cached, "import_s": child_seconds("dopcbf_gym", "", cache)}
+        row = _kernel_times(cache)
+        row["import_s"] = child_seconds("dopcbf_gym", "", cache)
+        return row
 
 
 def bench_compile(repeats: int) -> dict[str, Any]:
     """(f) compile time (first import + ``warmup()`` with an empty cache), cached-load time
     (the same with that cache) of :data:`KERNEL_MODULE`, and ``import dopcbf_gym`` [s];
     ``status`` is :data:`NO_KERNEL` when the module does not exist, or why the timing failed."""
-    out: dict[str, Any] = {"module": KERNEL_MODULE}
-    try:
-        rows = [_compile_repeat() for _ in range(repeats)]
-    except (RuntimeError, subprocess.TimeoutExpired) as exc:
-        return {**out, "status": f"failed: {exc}"}
-    for key in ("first_s", "cached_s", "import_s"):
-        xs = [r[key] for r in rows]
-        if all(x is not None for x in xs):
-            out[key] = summary([float(x) for x in xs if x is not None])
-    out["status"] = "measured" if "first_s" in out else NO_KERNEL
-    return out
+    rows = [_compile_repeat() for _ in range(repeats)]
+    out: dict[str, Any] = {"module": KERNEL_MODULE, "import_s": summary([r["import_s"] for r in rows])}
+    if bad := next((r["status"] for r in rows if "status" in r), None):
+        return {**out, "status": bad}
+    out.update({k: summary([r[k] for r in rows]) for k in ("first_s", "cached_s")})
+    return {**out, "status": "measured"}
 
 
 # --- PPO learning curves: batched vs scalar -------------------------------------------------------

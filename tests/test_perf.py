@@ -201,6 +201,21 @@ def test_a_failing_kernel_is_reported_not_raised(tmp_path, monkeypatch):
     assert out["status"].startswith("failed") and "no compiler" in out["status"]
     rows = [r for r in target_rows({"compile": out}) if r["figure"].startswith("kernel")]
     assert all(r["met"] == "n/a" and r["measured"].startswith("failed") for r in rows)
+    assert out["import_s"]["median"] > 0  # the package's import time is not lost with the kernel
+
+
+def test_a_kernel_outside_its_package_directory_counts_as_absent(tmp_path, monkeypatch):
+    # the editable install's finder can serve a submodule from another checkout; a package
+    # whose __path__ reaches outside its directory stands in for it here
+    other = tmp_path / "other"
+    (tmp_path / "fakepkg").mkdir()
+    other.mkdir()
+    (tmp_path / "fakepkg" / "__init__.py").write_text(f"__path__.append({str(other)!r})\n")
+    (other / "kernel.py").write_text("def warmup():\n    pass\n")
+    monkeypatch.setenv("PYTHONPATH", str(tmp_path))
+    assert perf.child_seconds("fakepkg.kernel", "warmup", str(tmp_path)) is None
+    (tmp_path / "fakepkg" / "kernel.py").write_text("def warmup():\n    pass\n")
+    assert perf.child_seconds("fakepkg.kernel", "warmup", str(tmp_path)) is not None
 
 
 def test_the_doc_has_date_load_repeats_reference_and_every_section():
