@@ -652,13 +652,15 @@ def run_benchmarks(
     study: Callable[..., Any] | None = None,
     study_kwargs: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Run the chosen figures; ``quick`` shrinks every size (for a smoke run, not for the figures)."""
+    """Run the chosen figures; ``quick`` shrinks every size and at most 2 repeats (a smoke run,
+    not the figures)."""
     from tqdm import tqdm
 
     if bad := [f for f in figures if f not in FIGURES]:
         raise ValueError(f"unknown figure {bad[0]!r}; choose from {FIGURES}")
     if not isinstance(repeats, int) or repeats < 1:
         raise ValueError(f"repeats must be an int >= 1, got {repeats!r}")
+    repeats = min(repeats, 2) if quick else repeats
     res: dict[str, Any] = {"meta": _meta(repeats, quick)}
     jobs = _jobs(repeats, quick, out_dir, study, study_kwargs)
     for f in tqdm(list(figures), desc="perf", disable=not progress):

@@ -28,7 +28,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--curves", action="store_true", help="also train PPO on both engines and save the curves")
     parser.add_argument("--repeats", type=positive_int, default=5, help="repeats per figure (median, min, max)")
-    parser.add_argument("--quick", action="store_true", help="tiny sizes: a smoke run, not the figures")
+    parser.add_argument(
+        "--quick", action="store_true", help="tiny sizes, at most 2 repeats: a smoke run, not the figures"
+    )
     parser.add_argument(
         "--out",
         default="results/perf/perf.json",
