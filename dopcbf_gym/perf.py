@@ -251,8 +251,12 @@ def timed_vecenv(venv: Any) -> Any:
 
 def train_once(make: Callable[[], Any], total_steps: int, n_steps: int) -> dict[str, float]:
     """One PPO ``learn(total_steps)`` on ``make()``: env steps/s and the share of the
-    ``learn()`` wall time spent inside the env (+filter)."""
+    ``learn()`` wall time spent inside the env (+filter). The env is stepped once before, so
+    that a first-call cost (a JIT compile) is not counted as training time."""
     vec = timed_vecenv(make())
+    vec.reset()
+    vec.step(np.stack([vec.action_space.sample() for _ in range(vec.num_envs)]))
+    vec.env_seconds = 0.0
     model = _ppo(vec, 0, n_steps)
     t0 = time.perf_counter()
     model.learn(total_steps)
