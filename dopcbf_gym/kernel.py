@@ -30,6 +30,7 @@ import numpy as np
 from numba import prange
 
 from dopcbf_gym import _jit as J
+from dopcbf_gym import _validate as V
 from dopcbf_gym.barriers import true_barrier_value
 from dopcbf_gym.clf import clf_minimiser
 from dopcbf_gym.envelope import MonitorState
@@ -246,26 +247,6 @@ def _observe_one(rows, params, u, v_new):
     return r["z"], r["d_hat"], r["error_bound"], r["mon_d"], r["mon_excess"], r["mon_rate"], r["hold"]
 
 
-def _decide_rows(rows, params, u_ref, out):
-    P = params[0]
-    for i in range(rows.shape[0]):
-        o = out[i]
-        u, feasible, intervened, t, fb = _decide(rows[i], P, u_ref[i])
-        o["u_filter"], o["feasible"], o["intervened"], o["h"], o["iota"], o["fallback_active"] = (
-            u, feasible, intervened, t.h, t.iota, fb
-        )  # fmt: skip
-        o["u_ref"] = u_ref[i]
-
-
-def _observe_rows(rows, params, u, v_new):
-    P = params[0]
-    for i in range(rows.shape[0]):
-        r = rows[i]
-        v_prev = r["v_obs"]
-        r["v"] = v_new[i]
-        _observe(r, P, v_prev, u[i])
-
-
 def kernel_params(cfg: Any, layer: str | None, parts: FilterParts | None, tol: float = 1e-6, penalty: float = 0.0,
                   clf: Any = None, schedule: bool | None = None) -> np.ndarray:  # fmt: skip
     """The kernel's shared constants (:data:`PARAMS`) for the plant and reward of ``cfg`` (a
@@ -291,7 +272,7 @@ def kernel_params(cfg: Any, layer: str | None, parts: FilterParts | None, tol: f
 
 
 def filter_params(layer: str, parts: FilterParts, u_min: float, u_max: float, dt: float, tol: float) -> np.ndarray:
-    """The constants :func:`decide_rows` and :func:`observe_rows` read, for a filter on any env
+    """The constants :func:`decide_one` and :func:`observe_one` read, for a filter on any env
     (the wrapper's): the filter ``parts``, the input bounds [m/s^2] and the control period [s]."""
     P = np.zeros(1, PARAMS)
     P[0]["dt"], P[0]["u_min"], P[0]["u_max"] = dt, u_min, u_max
@@ -323,8 +304,6 @@ study_rows_parallel = J.compiled(_study_rows, parallel=True)
 env_step = J.compiled(_env_step)
 decide_one = J.compiled(_decide_one)
 observe_one = J.compiled(_observe_one)
-decide_rows = J.compiled(_decide_rows)
-observe_rows = J.compiled(_observe_rows)
 
 
 def step_rows(rows, params, tables, lead_t, lead_a, action, out, given: bool = False) -> None:
@@ -340,8 +319,16 @@ def study_rows(rows, params, tables, steps: int, rec, rec_b, extra, full: bool) 
     fn(rows, params, *tables, steps, rec, rec_b, extra, full)
 
 
-def warmup() -> None:
-    """Compile (or load from the disk cache) every kernel, on a one-row problem."""
+#: the kernels each path runs (what :func:`warmup` compiles or loads)
+WARMUP_PARTS = ("scalar", "batched", "study")
+
+
+def warmup(parts: tuple[str, ...] = WARMUP_PARTS) -> None:
+    """Compile (or load from the disk cache) the kernels of ``parts``, on a one-row problem:
+    ``"scalar"`` the env's step and the wrapper's decision and observer (and the road lookups),
+    ``"batched"`` the batched engine's step (serial and parallel), ``"study"`` the road study."""
+    for part in parts:
+        V.choice("warmup part", part, WARMUP_PARTS)
     rows = np.zeros(1, ROW)
     rows["v"] = rows["v_obs"] = 10.0
     rows["D"] = 50.0
@@ -355,26 +342,27 @@ def warmup() -> None:
     tables = (np.zeros(1), np.zeros(1), np.zeros(1, i8), np.ones(1, i8), np.zeros(1, b1))
     lead = np.zeros(1)
     out = np.zeros(1, OUT)
-    for fn in (step_rows_serial, step_rows_parallel):
-        fn(rows, params, *tables, lead, lead, np.zeros(1), False, out)
-    rec, rec_b, extra = np.zeros((1, 1, 4)), np.zeros((1, 1, 2), b1), np.zeros((1, 1, 6))
-    for fn in (study_rows_serial, study_rows_parallel):
-        fn(rows, params, *tables, 1, rec, rec_b, extra, True)
-    env_step(rows, params, *tables[:2], False, lead, lead, 0.0, out)
-    decide_one(rows, params, 50.0, 10.0, 10.0, 0.0)
-    observe_one(rows, params, 0.0, 10.0)
-    decide_rows(rows, params, np.zeros(1), out)
-    observe_rows(rows, params, np.zeros(1), np.ones(1))
-    grade_rows(*tables, np.zeros(1), np.zeros(1))
-    knot_grade_many(np.array([0.0, 1.0]), np.zeros(2), True, np.zeros(1), np.zeros(1))
+    if "scalar" in parts:
+        env_step(rows, params, *tables[:2], False, lead, lead, 0.0, out)
+        decide_one(rows, params, 50.0, 10.0, 10.0, 0.0)
+        observe_one(rows, params, 0.0, 10.0)
+        grade_rows(*tables, np.zeros(1), np.zeros(1))
+        knot_grade_many(np.array([0.0, 1.0]), np.zeros(2), True, np.zeros(1), np.zeros(1))
+    if "batched" in parts:
+        for fn in (step_rows_serial, step_rows_parallel):
+            fn(rows, params, *tables, lead, lead, np.zeros(1), False, out)
+    if "study" in parts:
+        rec, rec_b, extra = np.zeros((1, 1, 4)), np.zeros((1, 1, 2), b1), np.zeros((1, 1, 6))
+        for fn in (study_rows_serial, study_rows_parallel):
+            fn(rows, params, *tables, 1, rec, rec_b, extra, True)
 
 
 __all__ = [
     "OUT",
+    "WARMUP_PARTS",
     "PARALLEL_MIN_ROWS",
     "PARAMS",
     "ROW",
-    "decide_rows",
     "decide_one",
     "engine_row",
     "env_step",
@@ -383,7 +371,6 @@ __all__ = [
     "kernel_params",
     "knot_grade_many",
     "observe_one",
-    "observe_rows",
     "step_rows",
     "study_row",
     "study_rows",

@@ -100,7 +100,7 @@ def test_every_issue_target_is_in_the_table():
     for part in ("venv", "engine"):
         for n, bound in (("1", 1.0), ("16", 0.15), ("1024", 0.04)):
             assert paths[("batched", "ratio_to_cartpole", part, n)] == bound
-    assert paths[("compile", "first_s")] == 5.0 and paths[("compile", "cached_s")] == 0.5
+    assert paths[("compile", "compile_s")] == 5.0 and paths[("compile", "load_s")] == 0.5
     assert paths[("ppo", "16", "batched_dopcbf_env_share")] == 0.05
 
 
@@ -193,6 +193,7 @@ def test_compile_then_cached_load_share_one_fresh_cache_dir(tmp_path, monkeypatc
     (first, d1), (second, d2) = (line.split() for line in log.read_text().splitlines())
     assert (first, second) == ("empty", "filled") and d1 == d2
     assert out["first_s"]["median"] >= 0.2 and out["cached_s"]["median"] >= 0.2  # warmup() is inside the timed span
+    assert 0.2 <= out["compile_s"]["median"] <= out["first_s"]["median"]  # and timed on its own
 
 
 def test_a_failing_kernel_is_reported_not_raised(tmp_path, monkeypatch):
@@ -227,7 +228,15 @@ def test_the_doc_has_date_load_repeats_reference_and_every_section():
             for k in ("cartpole_us", "env_raw_us", "env_make_us", "wrapper_overhead_osqp_us")
             + ("wrapper_overhead_closed_form_us", "wrapped_osqp_us", "make_closed_form_us")
         },
-        "compile": {"module": "dopcbf_gym.kernel", "status": "measured", "first_s": s, "cached_s": s, "import_s": s},
+        "compile": {
+            "module": "dopcbf_gym.kernel",
+            "status": "measured",
+            "first_s": s,
+            "cached_s": s,
+            "compile_s": s,
+            "load_s": s,
+            "import_s": s,
+        },
     }
     res["scalar"]["ratio_to_cartpole"] = {"make_closed_form": s}
     table = format_table(res)

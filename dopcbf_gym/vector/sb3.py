@@ -143,6 +143,7 @@ def make_sb3_vecenv(
         gains=gains,
         solver=solver,
         autoreset_mode="SameStep",
+        info="lean",
         **kwargs,
     )
     vec = GradedACCSB3VecEnv(venv)

@@ -72,6 +72,8 @@ class GradedACCVectorEnv(VectorEnv):
     `theta_hat` [rad], `error_bound` [m/s^2], `solve_time` (NaN: not timed), `active_layer`,
     `assumptions_hold`, `road_in_envelope`, `disturbance_rate` [m/s^3], `certified`}. On a row's reset step the agent/applied actions,
     `h` and `iota` are NaN (the scalar wrapper reports None/NaN there).
+    `info="lean"` keeps only `cost`, `h_true`, `collision`, `jerk` and `safety_filter`
+    {`intervened`}: what the SB3 adapter reads, at a fraction of the cost per step.
     """
 
     def __init__(
@@ -88,11 +90,13 @@ class GradedACCVectorEnv(VectorEnv):
         config: GradedACCConfig | dict[str, Any] | None = None,
         task: str | None = None,
         filter: str | None = None,  # noqa: A002 - the deprecated spelling of layer
+        info: str = "full",
         **env_kwargs: Any,
     ) -> None:
         if render_mode is not None:
             raise ValueError(f"GradedACCVectorEnv does not render; got render_mode={render_mode!r}")
         self.num_envs = V.positive_int("num_envs", num_envs)
+        self.info_mode = V.choice("info", info, ("full", "lean"))
         self.config = GradedACCConfig.build(config, task, **env_kwargs)
         layer = layer_argument(layer, filter, "GradedACCVectorEnv")
         self.layer = None if layer is None else V.choice("layer", layer, LAYERS)
@@ -250,6 +254,8 @@ class GradedACCVectorEnv(VectorEnv):
         """The info dict; ``res=None`` is a reset; ``reset_rows`` were just reset (reset values there)."""
         eng = self.engine
         n = self.num_envs
+        if self.info_mode == "lean":
+            return _with_mask(self._lean_info(res, reset_rows), self._all if mask is None else mask)
         st = eng.rows.copy()  # one snapshot of the rows' state: every array below is a view of it
         fresh = res is None or reset_rows is not None
         if fresh:
@@ -317,6 +323,26 @@ class GradedACCVectorEnv(VectorEnv):
                 "disturbance_rate": st["mon_rate"],
             }
         return _with_mask(info, self._all if mask is None else mask)
+
+    def _lean_info(self, res: StepResult | None, reset_rows: np.ndarray | None) -> dict:
+        """``info="lean"``: the keys the SB3 adapter reads, with the reset values on ``reset_rows``."""
+        n = self.num_envs
+        if res is None:
+            h_true = self.engine.measure()[1]
+            collision, jerk, intervened = np.zeros(n, bool), np.zeros(n), np.zeros(n, bool)
+        else:
+            h_true, collision, jerk = res.h_true, res.collided.copy(), res.jerk.copy()
+            intervened = None if res.intervened is None else res.intervened.copy()
+            if reset_rows is not None:
+                h_true = h_true.copy()
+                h_true[reset_rows] = self.engine.measure()[1][reset_rows]
+                collision[reset_rows], jerk[reset_rows] = False, 0.0
+                if intervened is not None:
+                    intervened[reset_rows] = False
+        info = {"cost": (h_true < 0.0).astype(np.float64), "h_true": h_true, "collision": collision, "jerk": jerk}
+        if self.layer is not None:
+            info["safety_filter"] = {"intervened": intervened}
+        return info
 
     def close_extras(self, **kwargs: Any) -> None:
         for env in self._envs:
