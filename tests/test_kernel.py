@@ -18,7 +18,7 @@ from dopcbf_gym.envs.graded_acc import GradedACCConfig
 from dopcbf_gym.envs.leaders import draw_plan
 from dopcbf_gym.filter_step import build_filter
 from dopcbf_gym.model import ACCModel
-from dopcbf_gym.roads import ConstantGrade, KnotRoad, RoadBatch, knot_grade, random_road
+from dopcbf_gym.roads import ConstantGrade, KnotRoad, RoadBatch, RoadProfile, knot_grade, random_road
 
 
 def _problem(n: int, layer: str | None, fallback: str | None, seed: int = 0, leader: str = "braking"):
@@ -174,3 +174,37 @@ def test_cache_folder_changes_with_any_compiled_source(tmp_path, monkeypatch):
     before = J.source_digest(fake)
     (fake / "barriers.py").write_text((fake / "barriers.py").read_text() + "\n# an edit\n")
     assert J.source_digest(fake) != before
+
+
+class _Delegating(RoadProfile):  # a RoadProfile with no knot table: the env's Python path
+    def __init__(self, road):
+        self.road = road
+
+    def grade(self, s):
+        return self.road.grade(s)
+
+    theta_range = property(lambda self: self.road.theta_range)
+    max_grade_rate = property(lambda self: self.road.max_grade_rate)
+
+    def describe(self):
+        return {"kind": "delegating"}
+
+
+def test_env_on_a_road_without_knot_table_steps_as_the_compiled_env():
+    from dopcbf_gym.envs.graded_acc import GradedACCEnv
+
+    road = KnotRoad([0.0, 60.0, 200.0, 400.0], [0.0, 0.15, -0.18, 0.0])
+    runs = []
+    for r in (road, _Delegating(road)):
+        env = GradedACCEnv(road=r, leader={"kind": "braking"})
+        env.reset(seed=7)
+        assert (env._tables is None) == (r is not road)
+        rng = np.random.default_rng(1)
+        trace = []
+        for _ in range(200):
+            _, rew, term, _, info = env.step(np.array([rng.uniform(-1, 1)], dtype=np.float32))
+            trace.append((rew, info["h_true"], info["D"], info["v"], info["s"], info["v_lead"], info["jerk"]))
+            if term:
+                break
+        runs.append(np.array(trace))
+    np.testing.assert_allclose(runs[0], runs[1], rtol=1e-12, atol=1e-12)
