@@ -144,6 +144,7 @@ class BatchedACC:
         self.rows["mon_d"] = self.rows["mon_rate"] = np.nan
         self.out = np.zeros(self.n, OUT)
         self.roads: RoadBatch | None = None
+        self._tables: tuple[np.ndarray, ...] = ()
         self._lead_t = np.zeros(1)
         self._lead_a = np.zeros(1)
         self._qps = (
@@ -206,6 +207,7 @@ class BatchedACC:
                 self.roads.replace(int(i), roads[k])
         if not self.roads.compiled:
             raise TypeError("BatchedACC needs KnotRoad or ConstantGrade roads (the kernel's knot tables)")
+        self._tables = self.roads.tables()  # the same arrays until a replaced road changes a row's knot count
         rows = self.rows
         rows["D"][index], rows["v"][index], rows["v_lead"][index] = D, v, v_lead
         rows["s"][index] = rows["t"][index] = rows["u_prev"][index] = 0.0
@@ -260,7 +262,7 @@ class BatchedACC:
         given = self._qps is not None
         if given:
             self._osqp_decisions(action, np.ones(self.n, dtype=bool) if active is None else active)
-        step_rows(self.rows, self.params, self.roads.tables(), self._lead_t, self._lead_a, action, out, given)
+        step_rows(self.rows, self.params, self._tables, self._lead_t, self._lead_a, action, out, given)
         if self.layer is None:
             return StepResult(out.copy(), None, None)  # a copy: arrays handed out stay valid after the next step
         return StepResult(out.copy(), action.copy(), self.rows["hold"].copy())
