@@ -104,11 +104,7 @@ def summarize(
     out["rms_jerk_g"] = out["rms_jerk"] / g
     if "v_lead" in d:  # trajectories recorded without the leader's speed (the road study) have none
         out.update(following_metrics(d["D"], d["v"], d["v_lead"]))
-    st = d["solve_time"][np.isfinite(d["solve_time"])]
-    out["solve_time_median_us"] = float(np.median(st) * 1e6) if len(st) else math.nan
-    out["solve_time_max_us"] = float(np.max(st) * 1e6) if len(st) else math.nan
-    out["solve_time_mean_us"] = float(np.mean(st) * 1e6) if len(st) else math.nan
-    out["solve_time_p95_us"] = float(np.percentile(st, 95) * 1e6) if len(st) else math.nan
+    out.update(_solve_time_stats(d["solve_time"][np.isfinite(d["solve_time"])]))
     if "cut_in" in d:
         out.update(cut_in_breakdown(traj))
     for name, bounds in (sections or {}).items():
@@ -116,6 +112,107 @@ def summarize(
         out[f"mean_gap_{name}"] = float(d["D"][m].mean()) if m.any() else math.nan
         out[f"min_gap_{name}"] = float(d["D"][m].min()) if m.any() else math.nan
     return out
+
+
+_add, _min, _max = np.add.reduce, np.minimum.reduce, np.maximum.reduce
+
+
+def summarize_many(trajs: Sequence[Trajectory], warmup_s: float = 5.0, g: float = G) -> list[dict[str, Any]]:
+    """:func:`summarize` of each trajectory (no sections): the same dicts, bit for bit, in a third of the time.
+
+    The same numpy reductions on the same contiguous arrays (so the same pairwise sums), called as
+    bare ufunc reductions with scratch buffers shared by all roads, the warm-up cut computed once
+    per length, and the violation mask only for roads whose ``min(h_true) < 0``: the per-road cost
+    is the arithmetic, not numpy's Python wrappers. (Stacking the roads into ``(n, steps)``
+    arrays is no faster: the reductions are as cheap either way, and the copies cost as much as
+    the wrappers saved.) A record with ``v_lead`` or ``cut_in`` columns or float flags goes through
+    :func:`summarize`. The tests check the equality on many roads, cut and violating ones included.
+    """
+    size = max((len(tr) for tr in trajs), default=0)
+    T, T2, B = np.empty(size), np.empty(size), np.empty(size, dtype=bool)
+    cuts: dict[tuple[int, float], tuple[int | None, int | None]] = {}
+    out = []
+    for tr in trajs:
+        d = tr.data
+        plain = d["intervened"].dtype == bool and d["feasible"].dtype == bool and len(tr) > 0
+        if not plain or "v_lead" in d or "cut_in" in d:
+            out.append(summarize(tr, warmup_s, g=g))
+            continue
+        n, dt = len(tr), float(tr.dt)
+        if (n, dt) not in cuts:  # first kept step of du/dt and of u (summarize's masks are suffixes)
+            m_du = np.arange(1, n) * dt > warmup_s + 1e-12
+            m_u = np.arange(1, n + 1) * dt > warmup_s + 1e-12
+            cuts[(n, dt)] = (int(m_du.argmax()) if m_du.any() else None, int(m_u.argmax()) if m_u.any() else None)
+        k_du, k_u = cuts[(n, dt)]
+        out.append(_summarize_fast(tr, n, k_du, k_u, g, T[:n], T2[:n], B[:n]))
+    return out
+
+
+def _summarize_fast(tr: Trajectory, n: int, k_du: int | None, k_u: int | None, g: float, T, T2, B) -> dict[str, Any]:
+    """:func:`summarize` of one plain record of ``n`` steps (``T``, ``T2``, ``B``: scratch of length ``n``)."""
+    d = tr.data
+    dt = tr.dt
+    h, D, v, u = d["h_true"], d["D"], d["v"], d["u"]
+    min_h = float(_min(h))
+    viol_steps, first = 0, math.nan
+    if min_h < 0.0:
+        np.less(h, 0.0, out=B)
+        viol_steps = int(np.count_nonzero(B))
+        first = float(d["t"][int(B.argmax())])
+    np.subtract(v, tr.v_ref, out=T)
+    np.abs(T, out=T2)
+    speed_error = float(_add(T2)) / n
+    np.multiply(T, T, out=T)
+    speed_error_rms = math.sqrt(float(_add(T)) / n)
+    rj = ru = math.nan
+    if k_du is not None:  # du/dt = diff(u) / dt over the changes after the warm-up
+        du = T[k_du : n - 1]
+        np.subtract(u[k_du + 1 :], u[k_du : n - 1], out=du)
+        np.divide(du, dt, out=du)
+        np.multiply(du, du, out=du)
+        rj = math.sqrt(float(_add(du)) / len(du))
+    if k_u is not None:
+        uk = T[: n - k_u]
+        np.multiply(u[k_u:], u[k_u:], out=uk)
+        ru = math.sqrt(float(_add(uk)) / len(uk))
+    interventions = int(np.count_nonzero(d["intervened"]))
+    out: dict[str, Any] = {
+        "steps": n,
+        "duration_s": n * dt,
+        "return": float(_add(d["reward"])),
+        "violation_steps": viol_steps,
+        "violation_share": viol_steps / n,
+        "any_violation": viol_steps > 0,
+        "first_violation_s": first,
+        "collision": bool(tr.collided),
+        "min_h_true": min_h,
+        "min_gap": float(_min(D)),
+        "mean_gap": float(_add(D)) / n,
+        "speed_error": speed_error,
+        "speed_error_rms": speed_error_rms,
+        "mean_speed": float(_add(v)) / n,
+        "max_speed": float(_max(v)),
+        "rms_jerk": rj,
+        "rms_u": ru,
+        "interventions": interventions,
+        "intervention_rate": interventions / n,
+        "infeasible_steps": n - int(np.count_nonzero(d["feasible"])),
+        "rms_jerk_g": rj / g,
+    }
+    st = d["solve_time"]
+    np.isfinite(st, out=B)
+    out.update(_solve_time_stats(st[B] if B.any() else st[:0]))
+    return out
+
+
+def _solve_time_stats(st: np.ndarray) -> dict[str, float]:
+    """Median, max, mean and 95th percentile [us] of the finite solve times ``st`` [s] (NaN if none)."""
+    return {
+        "solve_time_median_us": float(np.median(st) * 1e6) if len(st) else math.nan,
+        "solve_time_max_us": float(np.max(st) * 1e6) if len(st) else math.nan,
+        "solve_time_mean_us": float(np.mean(st) * 1e6) if len(st) else math.nan,
+        "solve_time_p95_us": float(np.percentile(st, 95) * 1e6) if len(st) else math.nan,
+    }
 
 
 HEADWAY_MIN_SPEED = 0.1  # m/s: below this the headway is undefined (standstill)

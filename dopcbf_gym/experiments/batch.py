@@ -108,10 +108,14 @@ def simulate_batch(
 
 
 def summarize_batch(cfg: ExperimentConfig, roads: Sequence[RoadProfile] | RoadBatch, gains: CBFGains | None = None):
-    """:func:`simulate_batch` then :func:`~dopcbf_gym.metrics.summarize` of each road (the study's summaries)."""
-    from dopcbf_gym.metrics import summarize
+    """:func:`simulate_batch` then :func:`~dopcbf_gym.metrics.summarize` of each road (the study's summaries).
 
-    return [summarize(tr, cfg.warmup_s, g=cfg.params.g) for tr in simulate_batch(cfg, roads, gains=gains)]
+    The summaries are computed by :func:`~dopcbf_gym.metrics.summarize_many` (the same dicts, a few
+    roads' arrays stacked at a time instead of one road after the other).
+    """
+    from dopcbf_gym.metrics import summarize_many
+
+    return summarize_many(simulate_batch(cfg, roads, gains=gains), cfg.warmup_s, g=cfg.params.g)
 
 
 __all__ = ["CORE", "EXTRA", "simulate_batch", "summarize_batch"]
