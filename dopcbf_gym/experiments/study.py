@@ -7,6 +7,12 @@ summarised with :func:`dopcbf_gym.metrics.summarize`, and written atomically to
 ``<dir>/chunk_<lo>_<hi>.json`` together with a fingerprint of the study's configuration. A
 rerun with the same configuration loads the finished chunks and computes only the missing
 ones; a chunk written under another configuration is recomputed.
+
+A chunk keeps the per-road summaries (:data:`KEEP`) of its roads below ``detail`` (all roads by
+default), and for every road only what the study's aggregates need: per layer the count, sum,
+min and max of each kept field (:func:`field_stats`), and DOp-CBF's (each later layer's)
+per-road RMS-du/dt improvement over the first layer. A study of ``10^5`` roads with
+``detail=1000`` so writes a few MB instead of about 100 MB, and holds no per-road dicts in memory.
 """
 
 from __future__ import annotations
@@ -24,7 +30,8 @@ from dopcbf_gym import _validate as V
 from dopcbf_gym.barriers import BARRIER_KINDS, CBFGains
 from dopcbf_gym.experiments.batch import summarize_batch
 from dopcbf_gym.experiments.runner import PRESETS, ExperimentConfig, effective_gains
-from dopcbf_gym.io import atomic_write_json, fingerprint, jsonable
+from dopcbf_gym.io import atomic_write_text, fingerprint, jsonable
+from dopcbf_gym.metrics import improvement_pct
 from dopcbf_gym.parallel import map_jobs
 from dopcbf_gym.roads import KnotRoad, random_road
 
@@ -33,6 +40,10 @@ KEEP = (
     "steps", "any_violation", "violation_steps", "first_violation_s", "collision", "min_h_true", "min_gap",
     "mean_gap", "speed_error", "max_speed", "rms_jerk", "rms_jerk_g", "rms_u", "interventions", "infeasible_steps",
 )  # fmt: skip
+#: aggregated over every road per layer (:func:`field_stats`): the kept fields and ``safe`` (no violation, no collision)
+STATS = (*KEEP, "safe")
+#: version of the chunk files' layout (part of the fingerprint: files of another layout are recomputed)
+CHUNK_FORMAT = 2
 
 
 @dataclass(frozen=True)
@@ -108,35 +119,91 @@ class StudyConfig:
         d.pop("roads")
         d.pop("chunk_size")
         d["gains"] = asdict(gains)
+        d["chunk_format"] = CHUNK_FORMAT
         return fingerprint(d, 16)
 
 
-def run_chunk(cfg: StudyConfig, lo: int, hi: int, gains: CBFGains) -> dict[str, Any]:
-    """Simulate roads ``lo..hi-1`` for every layer with ``gains``; per-road summaries (JSON-ready)."""
+def field_stats(values: Any) -> dict[str, Any]:
+    """``n`` (finite values), ``sum``, ``min``, ``max`` of ``values`` (bools count as 0/1; NaN/None skipped)."""
+    x = np.asarray([np.nan if v is None else v for v in values], dtype=float)
+    x = x[np.isfinite(x)]
+    if not len(x):
+        return {"n": 0, "sum": 0.0, "min": None, "max": None}
+    return {"n": int(len(x)), "sum": float(x.sum()), "min": float(x.min()), "max": float(x.max())}
+
+
+def merge_stats(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
+    """The :func:`field_stats` of two sets of values together."""
+    lo = [v for v in (a["min"], b["min"]) if v is not None]
+    hi = [v for v in (a["max"], b["max"]) if v is not None]
+    return {
+        "n": a["n"] + b["n"],
+        "sum": a["sum"] + b["sum"],
+        "min": min(lo, default=None),
+        "max": max(hi, default=None),
+    }
+
+
+def run_chunk(cfg: StudyConfig, lo: int, hi: int, gains: CBFGains, detail: int | None = None) -> dict[str, Any]:
+    """Simulate roads ``lo..hi-1`` for every layer with ``gains`` (JSON-ready).
+
+    ``results``: per layer the per-road summaries (:data:`KEEP`) of the roads below ``detail``
+    (all if ``None``); ``stats``: per layer and field of :data:`STATS` the :func:`field_stats` of
+    all roads; ``improvement``: per layer after the first, the per-road RMS-du/dt improvement over
+    the first layer [%] (``rms_jerk_pct``) and the :func:`field_stats` of the RMS-u one (``rms_u_pct``).
+    """
     roads = [cfg.road(i) for i in range(lo, hi)]
-    per_layer = {}
+    n_detail = hi - lo if detail is None else min(max(detail - lo, 0), hi - lo)
+    results, stats, sums = {}, {}, {}
     for layer in cfg.layers:
         exp = cfg.experiment.replace(layer=layer)
-        per_layer[layer] = [{k: s[k] for k in KEEP} for s in summarize_batch(exp, roads, gains)]
-    return {"lo": lo, "hi": hi, "omega": gains.omega, "kappa_max": gains.kappa_max, "results": jsonable(per_layer)}
+        rows = [{k: s[k] for k in KEEP} for s in summarize_batch(exp, roads, gains)]
+        for r in rows:
+            r["safe"] = not r["any_violation"] and not r["collision"]
+        sums[layer] = rows
+        stats[layer] = {k: field_stats([r[k] for r in rows]) for k in STATS}
+        results[layer] = [{k: r[k] for k in KEEP} for r in rows[:n_detail]]
+    base = sums[cfg.layers[0]]
+    improvement: dict[str, dict[str, Any]] = {}
+    for layer in cfg.layers[1:]:
+        pct = {
+            m: improvement_pct([r[m] for r in base], [r[m] for r in sums[layer]]) if base else np.zeros(0)
+            for m in ("rms_jerk", "rms_u")
+        }
+        improvement[layer] = {"rms_jerk_pct": pct["rms_jerk"], "rms_u_pct": field_stats(pct["rms_u"])}
+    return jsonable(
+        {"lo": lo, "hi": hi, "omega": gains.omega, "kappa_max": gains.kappa_max, "baseline": cfg.layers[0],
+         "results": results, "stats": stats, "improvement": improvement}
+    )  # fmt: skip
 
 
 def _chunk_path(out_dir: Path, lo: int, hi: int) -> Path:
     return out_dir / f"chunk_{lo:05d}_{hi:05d}.json"
 
 
-def _load_chunk(path: Path, fingerprint: str) -> dict[str, Any] | None:
+def _load_chunk(path: Path, fingerprint: str, detail_roads: int) -> dict[str, Any] | None:
+    """The chunk at ``path`` if it was written under ``fingerprint`` with per-road results for at least ``detail_roads``."""
     try:
         with open(path) as fh:
             data = json.load(fh)
     except (OSError, ValueError):
         return None
-    return data if data.get("fingerprint") == fingerprint else None
+    if data.get("fingerprint") != fingerprint:
+        return None
+    if any(len(rows) < detail_roads for rows in data["results"].values()):
+        return None  # written with fewer per-road summaries than asked for
+    data["results"] = {layer: rows[:detail_roads] for layer, rows in data["results"].items()}
+    return data
+
+
+def _save_chunk(path: Path, data: dict[str, Any]) -> None:
+    """Compact JSON (no indentation: the chunk files of a large study stay small), written atomically."""
+    atomic_write_text(path, json.dumps(data, separators=(",", ":"), sort_keys=True, allow_nan=False) + "\n")
 
 
 def _worker(args):
-    cfg, lo, hi, gains = args
-    return run_chunk(cfg, lo, hi, gains)
+    cfg, lo, hi, gains, detail = args
+    return run_chunk(cfg, lo, hi, gains, detail)
 
 
 def run_study(
@@ -147,27 +214,38 @@ def run_study(
     on_chunk: Callable[[dict[str, Any]], None] | None = None,
     backend: str = "local",
     address: str | None = None,
+    detail: int | None = None,
+    desc: str = "random roads",
 ) -> dict[str, Any]:
-    """Run (or resume) the study; returns ``{"gains", "omega", "kappa_max", "fingerprint", "layers": {layer: [per-road dict]}}``.
+    """Run (or resume) the study.
+
+    Returns ``{"gains", "omega", "kappa_max", "fingerprint", "layers": {layer: [per-road dict]},
+    "stats": {layer: {field: field_stats}}, "improvement": {layer: {"rms_jerk_pct": [per road],
+    "rms_u_pct": field_stats}}, "baseline": first layer}``; ``layers`` holds the roads below
+    ``detail`` (default: all), the rest covers every road (see the module doc).
 
     ``workers``: processes (default: all cores; 1 runs in this process). ``backend="ray"``
     runs the chunks as Ray tasks (``address``: an existing cluster, e.g. ``"auto"``); road
     ``i`` is seeded by ``[seed, i]``, so the result does not depend on the chunking, the
     workers or the backend. Finished chunks are read back from ``out_dir`` instead of being
     recomputed. ``on_chunk`` is called after each
-    newly computed chunk is saved (used by the tests to interrupt a run).
+    newly computed chunk is saved (used by the tests to interrupt a run). ``desc``: the
+    progress bar's label.
     """
     if not isinstance(cfg, StudyConfig):
         raise TypeError(f"cfg must be a StudyConfig, got {type(cfg).__name__}")
+    if detail is not None and (isinstance(detail, bool) or not isinstance(detail, int) or detail < 0):
+        raise ValueError(f"detail must be None or an int >= 0, got {detail!r}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     workers = (os.cpu_count() or 1) if workers is None else V.positive_int("workers", workers)
     gains = cfg.gains()
     fp = cfg.fingerprint(gains)
+    n_detail = cfg.roads if detail is None else min(detail, cfg.roads)
     done: dict[tuple[int, int], dict[str, Any]] = {}
     todo = []
     for lo, hi in cfg.chunks():
-        data = _load_chunk(_chunk_path(out, lo, hi), fp)
+        data = _load_chunk(_chunk_path(out, lo, hi), fp, min(max(n_detail - lo, 0), hi - lo))
         if data is None:
             todo.append((lo, hi))
         else:
@@ -176,18 +254,18 @@ def run_study(
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=cfg.roads, initial=sum(hi - lo for lo, hi in done), unit="road", desc="random roads")
+        bar = tqdm(total=cfg.roads, initial=sum(hi - lo for lo, hi in done), unit="road", desc=desc)
 
     def save(res: dict[str, Any]) -> None:
         res["fingerprint"] = fp
-        atomic_write_json(_chunk_path(out, res["lo"], res["hi"]), res)
+        _save_chunk(_chunk_path(out, res["lo"], res["hi"]), res)
         done[(res["lo"], res["hi"])] = res
         if bar is not None:
             bar.update(res["hi"] - res["lo"])
         if on_chunk is not None:
             on_chunk(res)
 
-    jobs = [(cfg, lo, hi, gains) for lo, hi in todo]
+    jobs = [(cfg, lo, hi, gains, n_detail) for lo, hi in todo]
     failed: list[str] = []
 
     def collect(o) -> None:
@@ -204,8 +282,25 @@ def run_study(
             bar.close()
     if failed:  # the finished chunks are saved: a rerun computes only these
         raise RuntimeError(f"{len(failed)} chunk(s) of the road study failed: " + "; ".join(failed))
-    layers = {layer: [r for lo, hi in cfg.chunks() for r in done[(lo, hi)]["results"][layer]] for layer in cfg.layers}
-    return {"gains": gains, "omega": gains.omega, "kappa_max": gains.kappa_max, "fingerprint": fp, "layers": layers}
+    chunks = [done[c] for c in cfg.chunks()]
+    layers = {layer: [r for c in chunks for r in c["results"][layer]] for layer in cfg.layers}
+    stats: dict[str, dict[str, Any]] = {}
+    for layer in cfg.layers:
+        stats[layer] = {}
+        for k in STATS:
+            acc = chunks[0]["stats"][layer][k]
+            for c in chunks[1:]:
+                acc = merge_stats(acc, c["stats"][layer][k])
+            stats[layer][k] = acc
+    improvement: dict[str, dict[str, Any]] = {}
+    for layer in cfg.layers[1:]:
+        rms_u = chunks[0]["improvement"][layer]["rms_u_pct"]
+        for c in chunks[1:]:
+            rms_u = merge_stats(rms_u, c["improvement"][layer]["rms_u_pct"])
+        pct = [x for c in chunks for x in c["improvement"][layer]["rms_jerk_pct"]]
+        improvement[layer] = {"rms_jerk_pct": pct, "rms_u_pct": rms_u}
+    return {"gains": gains, "omega": gains.omega, "kappa_max": gains.kappa_max, "fingerprint": fp, "layers": layers,
+            "stats": stats, "improvement": improvement, "baseline": cfg.layers[0]}  # fmt: skip
 
 
-__all__ = ["KEEP", "StudyConfig", "run_chunk", "run_study"]
+__all__ = ["CHUNK_FORMAT", "KEEP", "STATS", "StudyConfig", "field_stats", "merge_stats", "run_chunk", "run_study"]
