@@ -135,9 +135,11 @@ def run_scale(
         ("study", cfg, base / f"roads_{roads}", ref_cfg.roads),
     ):
         computed: list[int] = []
+        cpu: list[float] = []
 
-        def count(r: dict[str, Any], computed: list[int] = computed) -> None:
+        def count(r: dict[str, Any], computed: list[int] = computed, cpu: list[float] = cpu) -> None:
             computed.append(r["hi"] - r["lo"])
+            cpu.append(r["seconds"]["cpu"])
 
         t0 = time.perf_counter()
         runs[name] = run_study(
@@ -153,6 +155,7 @@ def run_scale(
             "chunks_computed": len(computed),
             "chunks": len(c.chunks()),
             "chunk_size": c.chunk_size,
+            "chunk_cpu_s": float(sum(cpu)),  # CPU time of the chunks this call computed, summed over the workers
             "steps": steps,
             # only meaningful when this call computed every chunk (otherwise part was loaded from disk)
             "steps_per_s": steps / wall if len(computed) == len(c.chunks()) and wall > 0 else math.nan,
@@ -198,6 +201,11 @@ def _time(t: Mapping[str, Any]) -> str:
     return s
 
 
+def _cpu(t: Mapping[str, Any], res: Mapping[str, Any]) -> str:
+    per = t["chunk_cpu_s"] / (t["roads_computed"] * len(res["layers"])) if t["roads_computed"] else math.nan
+    return f"{_num(t['chunk_cpu_s'], '{:,.1f}', 's')} ({_num(1e3 * per, '{:.2f}', 'ms')})"
+
+
 def markdown(res: Mapping[str, Any]) -> str:
     """The generated table: the large study beside the reference, and the road-by-road agreement."""
     n, n_ref = res["roads"], res["reference_roads"]
@@ -217,6 +225,7 @@ def markdown(res: Mapping[str, Any]) -> str:
         f"| filtered steps (roads x layers x steps) | {t_ref['steps']:,} | {t['steps']:,} |",
         f"| wall time | {_time(t_ref)} | {_time(t)} |",
         f"| filtered steps / s | {_num(t_ref['steps_per_s'], '{:,.0f}')} | {_num(t['steps_per_s'], '{:,.0f}')} |",
+        f"| CPU time of the computed chunks, all workers (per road and layer) | {_cpu(t_ref, res)} | {_cpu(t, res)} |",
         f"| roads per chunk (checkpoint files) | {t_ref['chunk_size']:,} ({t_ref['chunks']}) "
         f"| {t['chunk_size']:,} ({t['chunks']}) |",
     ]

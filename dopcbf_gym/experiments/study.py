@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -150,8 +151,10 @@ def run_chunk(cfg: StudyConfig, lo: int, hi: int, gains: CBFGains, detail: int |
     ``results``: per layer the per-road summaries (:data:`KEEP`) of the roads below ``detail``
     (all if ``None``); ``stats``: per layer and field of :data:`STATS` the :func:`field_stats` of
     all roads; ``improvement``: per layer after the first, the per-road RMS-du/dt improvement over
-    the first layer [%] (``rms_jerk_pct``) and the :func:`field_stats` of the RMS-u one (``rms_u_pct``).
+    the first layer [%] (``rms_jerk_pct``) and the :func:`field_stats` of the RMS-u one (``rms_u_pct``);
+    ``seconds``: the chunk's wall and CPU time in its process (not part of the results).
     """
+    t0, c0 = time.perf_counter(), time.process_time()
     roads = [cfg.road(i) for i in range(lo, hi)]
     n_detail = hi - lo if detail is None else min(max(detail - lo, 0), hi - lo)
     results, stats, sums = {}, {}, {}
@@ -173,7 +176,8 @@ def run_chunk(cfg: StudyConfig, lo: int, hi: int, gains: CBFGains, detail: int |
         improvement[layer] = {"rms_jerk_pct": pct["rms_jerk"], "rms_u_pct": field_stats(pct["rms_u"])}
     return jsonable(
         {"lo": lo, "hi": hi, "omega": gains.omega, "kappa_max": gains.kappa_max, "baseline": cfg.layers[0],
-         "results": results, "stats": stats, "improvement": improvement}
+         "results": results, "stats": stats, "improvement": improvement,
+         "seconds": {"wall": time.perf_counter() - t0, "cpu": time.process_time() - c0}}
     )  # fmt: skip
 
 
