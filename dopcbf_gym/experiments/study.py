@@ -206,7 +206,11 @@ def _save_chunk(path: Path, data: dict[str, Any]) -> None:
 
 
 def _worker(args):
-    cfg, lo, hi, gains, detail = args
+    cfg, lo, hi, gains, detail, one_thread = args
+    if one_thread:  # one of several processes: the kernel's own threads would only oversubscribe the cores
+        import numba
+
+        numba.set_num_threads(1)
     return run_chunk(cfg, lo, hi, gains, detail)
 
 
@@ -269,7 +273,8 @@ def run_study(
         if on_chunk is not None:
             on_chunk(res)
 
-    jobs = [(cfg, lo, hi, gains, n_detail) for lo, hi in todo]
+    one_thread = backend == "local" and workers > 1 and len(todo) > 1  # else the chunks run in this process
+    jobs = [(cfg, lo, hi, gains, n_detail, one_thread) for lo, hi in todo]
     failed: list[str] = []
 
     def collect(o) -> None:
