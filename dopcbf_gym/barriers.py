@@ -163,11 +163,16 @@ def more_restrictive(t1: BarrierTerms, t2: BarrierTerms) -> BarrierTerms:
     Floats or arrays (row by row). A fallback layer is applied this way, on top of the
     layer, so that switching to it never allows what the layer forbids.
     """
-    first = t1.b / t1.a <= t2.b / t2.a
+    return select_terms(t1.b / t1.a <= t2.b / t2.a, t1, t2)
+
+
+@jitable
+def select_terms(c, t1: BarrierTerms, t2: BarrierTerms) -> BarrierTerms:
+    """``t1`` where ``c`` else ``t2``, field by field."""
     return BarrierTerms(
-        where(first, t1.h, t2.h), where(first, t1.dh_dD, t2.dh_dD), where(first, t1.dh_dv, t2.dh_dv),
-        where(first, t1.delta, t2.delta), where(first, t1.ddelta_dd, t2.ddelta_dd), where(first, t1.iota, t2.iota),
-        where(first, t1.d_used, t2.d_used), where(first, t1.a, t2.a), where(first, t1.b, t2.b),
+        where(c, t1.h, t2.h), where(c, t1.dh_dD, t2.dh_dD), where(c, t1.dh_dv, t2.dh_dv),
+        where(c, t1.delta, t2.delta), where(c, t1.ddelta_dd, t2.ddelta_dd), where(c, t1.iota, t2.iota),
+        where(c, t1.d_used, t2.d_used), where(c, t1.a, t2.a), where(c, t1.b, t2.b),
     )  # fmt: skip
 
 

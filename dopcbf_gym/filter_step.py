@@ -22,7 +22,7 @@ import numpy as np
 
 from dopcbf_gym import _validate as V
 from dopcbf_gym._jit import absolute, jitable, logical_not, where
-from dopcbf_gym.barriers import ACCBarrier, BarrierTerms, CBFGains, barrier_row, more_restrictive
+from dopcbf_gym.barriers import ACCBarrier, BarrierTerms, CBFGains, barrier_row, more_restrictive, select_terms
 from dopcbf_gym.envelope import (
     FALLBACK_LAYERS,
     DesignEnvelope,
@@ -113,16 +113,6 @@ class Decision(NamedTuple):
 
 
 # --- the filtered step's formulas, compiled by the kernel (dopcbf_gym.kernel) -------------------
-@jitable
-def select_terms(c, t1: BarrierTerms, t2: BarrierTerms) -> BarrierTerms:
-    """``t1`` where ``c`` else ``t2``, field by field."""
-    return BarrierTerms(
-        where(c, t1.h, t2.h), where(c, t1.dh_dD, t2.dh_dD), where(c, t1.dh_dv, t2.dh_dv),
-        where(c, t1.delta, t2.delta), where(c, t1.ddelta_dd, t2.ddelta_dd), where(c, t1.iota, t2.iota),
-        where(c, t1.d_used, t2.d_used), where(c, t1.a, t2.a), where(c, t1.b, t2.b),
-    )  # fmt: skip
-
-
 @jitable
 def filter_terms(kind: int, fallback_kind: int, hold, D, v, v_lead, d_hat, reaction_time: float, mu_g: float,
                  d_max: float, drag_per_mass: float, alpha: float, sigma: float, nu: float, alpha_d: float,
