@@ -172,7 +172,7 @@ def engine_row(r, P, road, lead_t, lead_a, action, given, o):
     if P["filtered"]:
         _observe(r, P, v_prev, u_f)
         if P["penalty"] > 0.0 and o["intervened"]:
-            reward = reward - P["penalty"] * abs(applied - min(max(action, -1.0), 1.0))
+            reward = reward - P["penalty"] * abs(applied - action)  # action is already in [-1, 1]
     theta = grade_at(road, r["s"])
     o["reward"], o["efficiency"], o["jerk_term"], o["collision_term"], o["alive_term"] = (
         reward, rt.efficiency, rt.jerk, rt.collision, rt.alive
@@ -245,6 +245,17 @@ def _observe_one(rows, params, u, v_new):
     r["v"] = v_new
     _observe(r, params[0], v_prev, u)
     return r["z"], r["d_hat"], r["error_bound"], r["mon_d"], r["mon_excess"], r["mon_rate"], r["hold"]
+
+
+def start_filter(rows: np.ndarray, index, parts: FilterParts, v0) -> None:
+    """Start the filter state of ``rows[index]`` at speeds ``v0`` [m/s]: the observers'
+    (:meth:`~dopcbf_gym.observer.RoadGradeObserver.initial`) and the monitors'
+    (:meth:`~dopcbf_gym.envelope.EnvelopeMonitor.initial`)."""
+    n = rows["v"][index].size
+    z, d_hat, eb = parts.observer.initial(np.broadcast_to(np.asarray(v0, dtype=float), (n,)))
+    rows["v_obs"][index], rows["z"][index], rows["d_hat"][index], rows["error_bound"][index] = v0, z, d_hat, eb
+    mon = parts.monitor.initial(n)
+    rows["mon_d"][index], rows["mon_excess"][index], rows["mon_rate"][index] = mon.d_meas, mon.excess, mon.rate
 
 
 def kernel_params(cfg: Any, layer: str | None, parts: FilterParts | None, tol: float = 1e-6, penalty: float = 0.0,
@@ -369,6 +380,7 @@ __all__ = [
     "filter_params",
     "grade_rows",
     "kernel_params",
+    "start_filter",
     "knot_grade_many",
     "observe_one",
     "step_rows",

@@ -189,29 +189,18 @@ class RoadGradeObserver:
         self.d_hat: float = 0.0
         self.error_bound: float = self.e0_bound
 
+    def initial(self, v0: ArrayLike, d_hat0: float = 0.0) -> tuple[ArrayLike, ArrayLike, ArrayLike]:
+        """``(z, d_hat, error_bound)`` of an observer started at speed ``v0`` [m/s] with estimate ``d_hat0`` (pure)."""
+        if isinstance(v0, np.ndarray):
+            d_hat = np.full(v0.shape, float(d_hat0))
+            return d_hat - self.gain_d * v0, d_hat, np.full(v0.shape, self.e0_bound)
+        return float(d_hat0) - self.gain_d * float(v0), float(d_hat0), self.e0_bound
+
     def reset(self, v0: ArrayLike, d_hat0: float = 0.0) -> ArrayLike:
         """Start at speed ``v0`` [m/s] with estimate ``d_hat0``; an array ``v0`` starts one observer per row."""
-        if isinstance(v0, np.ndarray):
-            self.v = np.array(v0, dtype=float)
-            self.d_hat = np.full(self.v.shape, float(d_hat0))
-            self.error_bound = np.full(self.v.shape, self.e0_bound)
-        else:
-            self.v = float(v0)
-            self.d_hat = float(d_hat0)
-            self.error_bound = self.e0_bound
-        self.z = self.d_hat - self.gain_d * self.v
+        self.v = np.array(v0, dtype=float) if isinstance(v0, np.ndarray) else float(v0)
+        self.z, self.d_hat, self.error_bound = self.initial(self.v, d_hat0)
         return self.d_hat
-
-    def reset_rows(self, index: np.ndarray, v0: np.ndarray, d_hat0: float = 0.0) -> None:
-        """Restart the rows ``index`` of a batched observer (the arrays are replaced, never written in place)."""
-        if not isinstance(self.z, np.ndarray):
-            raise RuntimeError("reset_rows() needs a batched observer: reset() it with an array first")
-        v, d_hat, z, eb = (np.array(a, copy=True) for a in (self.v, self.d_hat, self.z, self.error_bound))
-        v[index] = v0
-        d_hat[index] = d_hat0
-        z[index] = d_hat0 - self.gain_d * v[index]
-        eb[index] = self.e0_bound
-        self.v, self.d_hat, self.z, self.error_bound = v, d_hat, z, eb
 
     def update(self, u: ArrayLike, v_new: ArrayLike) -> ArrayLike:
         """Advance one period with applied acceleration ``u`` and the speed measured at its end (floats or rows)."""

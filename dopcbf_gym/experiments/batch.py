@@ -23,7 +23,7 @@ from dopcbf_gym.envs.graded_acc import GradedACCConfig
 from dopcbf_gym.envs.rewards import RewardConfig, reward_terms
 from dopcbf_gym.experiments.runner import ExperimentConfig, effective_gains
 from dopcbf_gym.filter_step import build_filter
-from dopcbf_gym.kernel import ROW, study_rows
+from dopcbf_gym.kernel import ROW, start_filter, study_rows
 from dopcbf_gym.model import ACCModel
 from dopcbf_gym.observer import theta_from_disturbance
 from dopcbf_gym.roads import RoadBatch, RoadProfile
@@ -64,14 +64,8 @@ def simulate_batch(
     params = kernel_params(env_cfg, cfg.layer, parts, 1e-6, 0.0, clf=cfg.clf)
     params["monitor"] = False  # the study does not report the envelope monitor
     rows = np.zeros(n, ROW)
-    rows["D"], rows["v"], rows["v_obs"], rows["v_lead"] = (
-        cfg.initial_gap,
-        cfg.initial_speed,
-        cfg.initial_speed,
-        cfg.leader_speed,
-    )
-    rows["z"] = -parts.observer.gain_d * rows["v"]
-    rows["error_bound"] = parts.observer.e0_bound
+    rows["D"], rows["v"], rows["v_lead"] = cfg.initial_gap, cfg.initial_speed, cfg.leader_speed
+    start_filter(rows, slice(None), parts, cfg.initial_speed)
     rows["hold"] = rows["road_ok"] = True
     rows["lead_n"], rows["lead_max"] = 1, np.inf
     names = CORE + (EXTRA if full else ())

@@ -21,7 +21,7 @@ from dopcbf_gym.envs.graded_acc import GradedACCConfig, acc_observation
 from dopcbf_gym.envs.leaders import LeaderPlan
 from dopcbf_gym.filter_step import build_filter, filter_terms, initial_hold
 from dopcbf_gym.interface import piecewise_action_to_accel
-from dopcbf_gym.kernel import OUT, ROW, kernel_params, step_rows
+from dopcbf_gym.kernel import OUT, ROW, kernel_params, start_filter, step_rows
 from dopcbf_gym.layers import LAYERS
 from dopcbf_gym.model import ACCModel
 from dopcbf_gym.observer import theta_from_disturbance
@@ -140,8 +140,7 @@ class BatchedACC:
         self.rows["hold"] = self.rows["road_ok"] = True
         self.rows["lead_n"] = 1
         self.rows["lead_max"] = np.inf
-        self.rows["error_bound"] = self.observer.e0_bound
-        self.rows["mon_d"] = self.rows["mon_rate"] = np.nan
+        start_filter(self.rows, slice(None), parts, 0.0)
         self.out = np.zeros(self.n, OUT)
         self.roads: RoadBatch | None = None
         self._tables: tuple[np.ndarray, ...] = ()
@@ -217,11 +216,7 @@ class BatchedACC:
             self._set_schedules(index, lead_plans)
         if self.layer is not None:
             v0 = rows["v"][index]
-            rows["v_obs"][index] = v0
-            rows["d_hat"][index] = 0.0
-            rows["z"][index] = -self.observer.gain_d * v0
-            rows["error_bound"][index] = self.observer.e0_bound
-            rows["mon_d"][index], rows["mon_excess"][index], rows["mon_rate"][index] = np.nan, 0.0, np.nan
+            start_filter(rows, index, self.parts, v0)
             if self.declared_roads:
                 rows["road_ok"][index] = [not self.envelope.road_violations(*r.bounds()) for r in roads]
             rows["hold"][index] = initial_hold(self.envelope, rows["road_ok"][index], v0)

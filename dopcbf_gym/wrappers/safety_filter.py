@@ -18,7 +18,7 @@ from dopcbf_gym.envelope import (
 )
 from dopcbf_gym.filter_step import build_filter, decide, initial_hold
 from dopcbf_gym.interface import DeclaresRoad, SafetyInterface
-from dopcbf_gym.kernel import ROW, decide_one, filter_params, observe_one
+from dopcbf_gym.kernel import ROW, decide_one, filter_params, observe_one, start_filter
 from dopcbf_gym.layers import LAYERS  # the one vocabulary of safety layers
 from dopcbf_gym.model import ACCModel
 from dopcbf_gym.qp import SOLVERS, ScalarFilterQP
@@ -126,6 +126,7 @@ class SafetyFilter(gym.Wrapper):
 
         self._project = project
         # the closed form runs compiled on this one row (the observer's and monitor's state live in it)
+        self._parts = parts
         self._params = filter_params(self.layer, parts, float(pm.u_min), float(pm.u_max), iface.control_period,
                                      self.intervention_tol)  # fmt: skip
         self._row = np.zeros(1, ROW)
@@ -143,9 +144,8 @@ class SafetyFilter(gym.Wrapper):
         self._mon = self.monitor.initial()
         self._road_ok = self._check_road()
         self._hold = initial_hold(self.envelope, self._road_ok, v)
-        ob = self.observer
-        self._row[0] = (D, v, 0.0, 0.0, 0.0, 0.0, ob.z, ob.d_hat, ob.v, ob.error_bound, *self._mon, self._hold,
-                        self._road_ok, 0, 0, 0, 0.0, 0.0)  # fmt: skip
+        start_filter(self._row, [0], self._parts, v)  # the compiled closed form's row: the same start
+        self._row["hold"], self._row["road_ok"] = self._hold, self._road_ok
         info["safety_filter"] = self._filter_info(
             None, None, 0.0, 0.0, False, True, math.nan, math.nan, 0.0, self.layer
         )
