@@ -10,7 +10,10 @@ argument's type; numba gets a scalar overload of each. There is no second copy o
 
 Rules for a :func:`jitable` formula: arithmetic, the primitives, other jitable functions and
 module-level float constants only; every branch value computed for both cases must be defined
-for both (``where(ok, a / where(ok, b, 1.0), 0.0)``, never ``a / b`` that may divide by zero).
+for both (``where(ok, a / where(ok, b, 1.0), 0.0)``, never ``a / b`` that may divide by zero); a square
+is a product (``x * x``, never ``x ** 2``: numba compiles ``x ** 2`` as ``x * x``, Python calls C's
+``pow``, and the two differ in the last bit for about 1 double in 1,000), so that a formula gives the
+same floats interpreted and compiled.
 """
 
 from __future__ import annotations
@@ -41,6 +44,8 @@ from numba.core.caching import (
 from numba.core.dispatcher import Dispatcher
 from numba.core.serialize import dumps
 from numba.extending import overload, register_jitable
+
+from dopcbf_gym._compiling import Kernel
 
 #: a formula that runs in Python (floats or arrays) and compiles inside the kernel
 jitable = register_jitable
@@ -377,6 +382,10 @@ class FolderCache(FunctionCache):
             )
             return None
 
+    def has(self, sig: Any, codegen: Any) -> bool:
+        """Does the index hold an entry for ``sig``? (Nothing is loaded; the entry may still fail to load.)"""
+        return self._index_key(sig, codegen) in self._cache_file._load_index()
+
     def save_overload(self, sig: Any, data: Any) -> None:
         if not self._writable:
             return
@@ -399,47 +408,28 @@ class FolderCache(FunctionCache):
         return f"removed its {len(bad)} file(s)"
 
 
-def compiled(fn, parallel: bool = False):
-    """``njit`` with the project's options, cached in :func:`cache_dir` (a :class:`FolderCache`).
+def compiled(fn, parallel: bool = False, background: bool = True):
+    """``fn`` compiled by numba with the project's options, cached in :func:`cache_dir` (a :class:`FolderCache`):
+    a :class:`~dopcbf_gym._compiling.Kernel`, which (``background=True``) runs ``fn`` interpreted while a
+    background process compiles it, instead of making its first caller wait (:mod:`dopcbf_gym._compiling`).
 
     Works for any function defined in a file (its entry is keyed by the file's content); a function
-    without one (``exec``, the REPL) is compiled in memory. The folder is created user-only (0o700).
-    A folder that is not writable is loaded from and not saved to; one that cannot be created means
+    without one (``exec``, the REPL) is compiled in memory, in the caller. The folder is created user-only
+    (0o700). A folder that is not writable is loaded from and not saved to; one that cannot be created means
     compiling in memory; nothing is ever cached elsewhere. Each says so once per process
-    (:class:`CacheWarning`).
+    (:class:`CacheWarning`). With ``NUMBA_DISABLE_JIT`` it is ``fn`` itself.
     """
     dispatcher = njit(error_model="numpy", parallel=parallel, nogil=True)(fn)
     if not isinstance(dispatcher, Dispatcher):  # NUMBA_DISABLE_JIT: the Python function itself
         return dispatcher
     directory, state = _cache_state()
-    if state != "none" and os.path.isfile(inspect.getfile(fn)):
+    cached = state != "none" and os.path.isfile(inspect.getfile(fn))
+    if cached:
         dispatcher._cache = FolderCache(fn, directory, writable=state == "write")  # type: ignore[attr-defined]
-    return dispatcher
-
-
-class FastCall:
-    """``fn`` called through numba's entry point of its one signature (no type resolution per call: microseconds
-    for record arrays), after a first call through the dispatcher. Only for call sites whose argument types never
-    change (the package's own); with ``NUMBA_DISABLE_JIT`` or two signatures every call goes through ``fn``."""
-
-    __slots__ = ("fn", "_entry")
-
-    def __init__(self, fn: Any) -> None:
-        self.fn = fn
-        self._entry: Any = None
-
-    def __call__(self, *args: Any) -> Any:
-        entry = self._entry
-        if entry is not None:
-            return entry(*args)
-        result = self.fn(*args)
-        sigs = getattr(self.fn, "signatures", ())
-        if len(sigs) == 1:
-            self._entry = self.fn.overloads[next(iter(sigs))].entry_point
-        return result
+    return Kernel(dispatcher, background=background and state == "write", folder=directory if cached else None)
 
 
 __all__ = [
-    "CacheWarning", "FastCall", "FolderCache", "cache_dir", "compiled", "source_digest", "absolute", "clip", "exp",
+    "CacheWarning", "FolderCache", "cache_dir", "compiled", "source_digest", "absolute", "clip", "exp",
     "isfinite", "jitable", "log", "logical_not", "maximum", "minimum", "sin", "where", "zeros_like",
 ]  # fmt: skip

@@ -29,6 +29,7 @@ from numba import prange
 
 from dopcbf_gym import _jit as J
 from dopcbf_gym import _validate as V
+from dopcbf_gym._compiling import eager
 from dopcbf_gym.clf import clf_minimiser
 from dopcbf_gym.interface import piecewise_accel_to_action, piecewise_action_to_accel
 from dopcbf_gym.layers import LAYER_SPECS
@@ -373,20 +374,17 @@ def start_filter(rows: np.ndarray, index: Any, flt: Any, v0: Any, declared_ok: A
 step_rows_serial = J.compiled(_step_rows)
 step_rows_parallel = J.compiled(_step_rows, parallel=True)
 fresh_rows = J.compiled(_fresh_rows)
-study_rows_serial = J.compiled(_study_rows)
-study_rows_parallel = J.compiled(_study_rows, parallel=True)
-_STEP = (J.FastCall(step_rows_serial), J.FastCall(step_rows_parallel))
-_FRESH = J.FastCall(fresh_rows)
+# the road study is one long call: compiled in the caller (interpreted, it would take hours)
+study_rows_serial = J.compiled(_study_rows, background=False)
+study_rows_parallel = J.compiled(_study_rows, parallel=True, background=False)
+_STEP = (step_rows_serial, step_rows_parallel)
+restart_rows = fresh_rows  # (rows, params, FPP, pool, index, Fo, Bo, Co, OB): fresh_row on the rows index (int64)
 
 
 def step_rows(rows, params, FPP, pool, action, Fo, Bo, Co, OB, given: bool = False) -> int:
     """One period of every row that is not pending (in place; see :func:`_step_rows`): parallel over the
     cores from :data:`PARALLEL_MIN_ROWS` rows. Returns the number of rows done, -1 for a non-finite action."""
     return _STEP[len(rows) >= PARALLEL_MIN_ROWS](rows, params, FPP, pool, action, given, Fo, Bo, Co, OB)
-
-
-def restart_rows(rows, params, FPP, pool, index, Fo, Bo, Co, OB) -> None:
-    _FRESH(rows, params, FPP, pool, index, Fo, Bo, Co, OB)  # fresh_row on the rows index (int64), compiled
 
 
 def study_rows(rows, params, FP, FPM, tables, steps: int, rec, rec_b, extra, full: bool) -> None:
@@ -399,11 +397,13 @@ def study_rows(rows, params, FP, FPM, tables, steps: int, rec, rec_b, extra, ful
 WARMUP_PARTS = ("scalar", "filter", "batched", "study")
 
 
+@eager()
 def warmup(parts: tuple[str, ...] = WARMUP_PARTS) -> None:
     """Compile (or load from the disk cache) the kernels of ``parts``, on a one-row problem:
     ``"scalar"`` the env's step (the serial step) and the road lookups, ``"filter"`` the wrapper's
     filter loops (:class:`~dopcbf_gym.filter.FilterRows`, the default layer), ``"batched"`` the batched
-    engine's step (serial and parallel) and restart, ``"study"`` the road study."""
+    engine's step (serial and parallel) and restart, ``"study"`` the road study. Compiles in the caller
+    (:func:`dopcbf_gym._compiling.eager`): after it, every kernel of ``parts`` runs compiled."""
     for part in parts:
         V.choice("warmup part", part, WARMUP_PARTS)
     from dopcbf_gym.filter import Filter, FilterConfig

@@ -121,7 +121,7 @@ def project_rows(A, B, nrow, W):
             continue
         t = (bc - a0 * r0 - a1 * r1) / nn
         u0, u1 = r0 + t * a0, r1 + t * a1
-        dist = (u0 - r0) ** 2 + (u1 - r1) ** 2
+        dist = (u0 - r0) * (u0 - r0) + (u1 - r1) * (u1 - r1)  # products, not ** 2: _jit's rules
         if dist < best and _meets(A, B, nrow, W, u0, u1):
             best, b0, b1 = dist, u0, u1
         for e in range(c + 1, C):
@@ -130,7 +130,7 @@ def project_rows(A, B, nrow, W):
             if abs(det) <= 1e-12 * math.sqrt(nn * (e0 * e0 + e1 * e1)):
                 continue
             u0, u1 = (bc * e1 - be * a1) / det, (a0 * be - e0 * bc) / det
-            dist = (u0 - r0) ** 2 + (u1 - r1) ** 2
+            dist = (u0 - r0) * (u0 - r0) + (u1 - r1) * (u1 - r1)  # products, not ** 2: _jit's rules
             if dist < best and _meets(A, B, nrow, W, u0, u1):
                 best, b0, b1 = dist, u0, u1
     if best == math.inf:

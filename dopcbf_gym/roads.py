@@ -56,7 +56,10 @@ def knot_grade(s_knots, theta_knots, smooth: bool, s: float) -> float:
 def grade_at(road, s):
     """``road(s)``: the grade [rad] of a road at ``s`` [m]. In Python ``road`` is any callable
     (a :class:`RoadProfile`, :meth:`RoadBatch.grade`); in a compiled kernel it is a knot table
-    ``(s_knots, theta_knots, smooth)``, evaluated by :func:`knot_grade`."""
+    ``(s_knots, theta_knots, smooth)``, evaluated by :func:`knot_grade` (as it is in Python: the
+    kernel's loops also run interpreted, :func:`dopcbf_gym._jit.compiled`)."""
+    if type(road) is tuple:
+        return knot_grade(road[0], road[1], road[2], s)
     return road(s)
 
 

@@ -35,7 +35,8 @@ def headway_term(D, v, mode_s: float, sigma: float):
     ``tau = D / v``; at standstill (``v < 0.1 m/s``) or with ``D <= 0`` the term is 0.
     """
     mu = log(mode_s) + sigma * sigma  # the lognormal's mode is exp(mu - sigma^2)
-    peak = exp(-((log(mode_s) - mu) ** 2) / (2 * sigma * sigma)) / mode_s
+    z = log(mode_s) - mu
+    peak = exp(-(z * z) / (2 * sigma * sigma)) / mode_s
     ok = (v >= _V_EPS) & (D > 0.0)
     tau = where(ok, D / where(ok, v, 1.0), 1.0)
     lt = log(tau) - mu

@@ -3,8 +3,6 @@ import os
 import numpy as np
 import pytest
 
-from dopcbf_gym.model import ACCModel, VehicleParams
-
 # render_mode="human" (Gymnasium's checker opens every render mode an env declares): headless on purpose
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 # the compile cache of the tests (and of the processes they start) is the checkout's own, never the user's
@@ -12,11 +10,13 @@ os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault(
     "DOPCBF_CACHE_DIR",
     os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), ".pytest_cache", "dopcbf_gym"),
-)
+)  # before the package is imported: it fixes its cache folder at import
 
 
 @pytest.fixture
-def model() -> ACCModel:
+def model():
+    from dopcbf_gym.model import ACCModel, VehicleParams  # imported after the cache folder is set
+
     return ACCModel(VehicleParams())
 
 

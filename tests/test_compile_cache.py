@@ -50,7 +50,8 @@ print(json.dumps({
 
 def _env(cache: Path, **extra: str) -> dict[str, str]:
     env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "DOPCBF_CACHE_DIR")}
-    return {**env, "PYTHONPATH": str(ROOT), "DOPCBF_CACHE_DIR": str(cache), **extra}
+    # compiled in the caller: these tests' subject is the cache (the background compile: tests/test_compiling.py)
+    return {**env, "PYTHONPATH": str(ROOT), "DOPCBF_CACHE_DIR": str(cache), "DOPCBF_JIT": "eager", **extra}
 
 
 def _start(cache: Path, prefix: list[str] | None = None, extra: dict[str, str] | None = None) -> subprocess.Popen:

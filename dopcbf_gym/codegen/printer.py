@@ -31,10 +31,21 @@ class Printer:
 
     def __init__(self, der: Derivation) -> None:
         import sympy as sp
+        from sympy.printing.precedence import precedence
         from sympy.printing.pycode import PythonCodePrinter
 
+        class _Printer(PythonCodePrinter):
+            def _print_Pow(self, expr: Any, rational: bool = False) -> str:  # noqa: N802 (sympy's hook)
+                # a square as a product: numba compiles ``x**2`` as ``x*x``, while Python's ``x**2`` is C's pow(),
+                # which differs from it in the last bit for about 1 double in 1,000; written as a product, the
+                # generated code computes the same floats interpreted and compiled (dopcbf_gym._compiling)
+                if expr.exp == 2:
+                    base = self.parenthesize(expr.base, precedence(expr), strict=False)
+                    return f"({base}*{base})"
+                return super()._print_Pow(expr, rational=rational)
+
         self.sp = sp
-        self.printer = PythonCodePrinter({"fully_qualified_modules": True, "standard": "python3"})
+        self.printer = _Printer({"fully_qualified_modules": True, "standard": "python3"})
         n, m, l = der.n, der.m, der.l
         ren: dict[Any, Any] = {}
         ren.update({s: sp.Symbol(f"X{i}", real=True) for i, s in enumerate(der.x)})

@@ -9,7 +9,6 @@ from typing import Any
 import numpy as np
 
 from dopcbf_gym import _validate as V
-from dopcbf_gym._jit import FastCall
 from dopcbf_gym.filter.core import Filter
 
 #: rows from which the loops run in parallel over the cores
@@ -54,9 +53,9 @@ class FilterRows:
         self._osqp: list[Any] | None = None
         parallel = n >= PARALLEL_MIN_ROWS
         F = flt.module
-        # the compiled loops of this filter's layer, called by their one signature (FastCall)
-        self._decide_fn = FastCall(F.decide_loop(flt.layer, flt.fallback, parallel))
-        self._observe_fn = FastCall(F.observe_rows if parallel else F.observe_rows_serial)
+        # the compiled loops of this filter's layer (dopcbf_gym._compiling.Kernel: called by their one signature)
+        self._decide_fn = F.decide_loop(flt.layer, flt.fallback, parallel)
+        self._observe_fn = F.observe_rows if parallel else F.observe_rows_serial
 
     def reset(self, index: Any, x0: np.ndarray, declared_ok: Any = True, d_hat0: Any = 0.0) -> None:
         """Start the rows ``index`` at states ``x0`` (k, n_x) with estimate ``d_hat0`` (default 0)."""

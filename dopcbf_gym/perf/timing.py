@@ -87,6 +87,8 @@ if name == "-":
     t0 = time.perf_counter()
     exec(timed, scope)
     t2 = time.perf_counter()
+    from dopcbf_gym._compiling import wait_for_compiles
+    wait_for_compiles()  # not timed: the background compile must not run into the next figure
     print(json.dumps({"absent": False, "seconds": t2 - t0, "call_seconds": t2 - t0}))
     sys.exit(0)
 if not located(name):

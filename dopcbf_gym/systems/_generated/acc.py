@@ -10,7 +10,7 @@ from numba import prange
 from dopcbf_gym._jit import compiled, jitable
 from dopcbf_gym.qp import least_violation, project_rows
 
-DIGEST = 'd7b2d3e3210617b9'
+DIGEST = '1201b980c543593e'
 SYSTEM = 'acc'
 STATES = ('D', 'v', 'v_lead')
 INPUTS = ('u',)
@@ -39,7 +39,7 @@ def rows_dopcbf(X0, X1, X2, D0, P):
     DB0 = P[22]
     S0 = min(max(D0, -DB0), DB0)
     sat_0 = D0 <= -DB0 or D0 >= DB0
-    t1_0 = X1**2
+    t1_0 = (X1*X1)
     t1_1 = 2*K1 - 2*S0
     t1_2 = 1/t1_1
     t1_3 = -K0 - 2*X1*t1_2
@@ -48,7 +48,7 @@ def rows_dopcbf(X0, X1, X2, D0, P):
     lf_0 = float(-K2*t1_0*t1_3 - X1 + X2)
     dist_0 = float(D0*t1_3)
     g_0_0 = float(t1_3)
-    c_0_0 = float(-2*t1_0/t1_1**2)
+    c_0_0 = float(-2*t1_0/(t1_1*t1_1))
     om = float(K7 + K8*abs(X1))
     lg_0_0 = float(K6)
     den = 4.0 * Q_sigma * (P[17] - 0.5 * Q_alpha)
@@ -77,7 +77,7 @@ def rows_docbf(X0, X1, X2, D0, P):
     Q_alpha = P[13]
     Q_sigma = P[14]
     Q_nu = P[15]
-    t2_0 = X1**2
+    t2_0 = (X1*X1)
     t2_1 = 1/(2*K1 - 2*K5)
     t2_2 = -K0 - 2*X1*t2_1
     h_0 = float(-K0*X1 + X0 - t2_0*t2_1)
@@ -103,7 +103,7 @@ def rows_cbf(X0, X1, X2, D0, P):
     K2 = P[2]
     Q_alpha = P[13]
     t3_0 = 1/K1
-    t3_1 = X1**2
+    t3_1 = (X1*X1)
     t3_2 = -K0 - X1*t3_0
     h_0 = float(-K0*X1 + X0 - 1/2*t3_0*t3_1)
     a_0_0 = float(t3_2)
@@ -123,7 +123,7 @@ def rows_robust(X0, X1, X2, D0, P):
     K5 = P[5]
     Q_alpha = P[13]
     DB0 = P[22]
-    t4_0 = X1**2
+    t4_0 = (X1*X1)
     t4_1 = 2*K1 - 2*K5
     t4_2 = 1/t4_1
     t4_3 = 2*X1
@@ -149,7 +149,7 @@ def observe(XP0, XP1, XP2, XN0, XN1, XN2, U0, Z0, EB, P):
     pn0 = float(K6*XN1)
     DP0 = Z0 + P[19] * pp0
     t5_0 = (1/2)*K2
-    r0 = float(K6*(DP0 + U0 - XN1**2*t5_0 - XP1**2*t5_0))
+    r0 = float(K6*(DP0 + U0 - (XN1*XN1)*t5_0 - (XP1*XP1)*t5_0))
     omp = float(K7 + K8*abs(XP1))
     omn = float(K7 + K8*abs(XN1))
     ZN0 = Z0 - Q_dt * (P[19] * r0)
@@ -179,7 +179,7 @@ def monitor(XP0, XP1, XP2, XN0, XN1, XN2, U0, MD0, EXC, P):
     Q_dt = P[16]
     DB0 = P[22]
     t8_0 = (1/2)*K2
-    dm0 = float(-U0 + XN1**2*t8_0 + XP1**2*t8_0 + (XN1 - XP1)/Q_dt)
+    dm0 = float(-U0 + (XN1*XN1)*t8_0 + (XP1*XP1)*t8_0 + (XN1 - XP1)/Q_dt)
     omp = float(K7 + K8*abs(XP1))
     omn = float(K7 + K8*abs(XN1))
     moving = not ((XP1 <= 0)) and not ((XN1 <= 0))
