@@ -74,91 +74,80 @@ def summarize(
     sections: Mapping[str, tuple[float, float]] | None = None,
     g: float = G,
 ) -> dict[str, Any]:
-    """Summary metrics of one trajectory (a flat dict of floats, ints and bools)."""
-    d = traj.data
-    n = len(traj)
-    h_true = d["h_true"]
-    viol = h_true < 0.0
-    out: dict[str, Any] = {
-        "steps": n,
-        "duration_s": n * traj.dt,
-        "return": traj.episode_return,
-        "violation_steps": int(viol.sum()),
-        "violation_share": float(viol.mean()) if n else math.nan,
-        "any_violation": bool(viol.any()),
-        "first_violation_s": float(d["t"][np.argmax(viol)]) if viol.any() else math.nan,
-        "collision": bool(traj.collided),
-        "min_h_true": float(h_true.min()) if n else math.nan,
-        "min_gap": float(d["D"].min()) if n else math.nan,
-        "mean_gap": float(d["D"].mean()) if n else math.nan,
-        "speed_error": float(np.mean(np.abs(d["v"] - traj.v_ref))) if n else math.nan,
-        "speed_error_rms": float(np.sqrt(np.mean((d["v"] - traj.v_ref) ** 2))) if n else math.nan,
-        "mean_speed": float(d["v"].mean()) if n else math.nan,
-        "max_speed": float(d["v"].max()) if n else math.nan,
-        "rms_jerk": rms_jerk(d["u"], traj.dt, warmup_s),
-        "rms_u": rms_after(d["u"], traj.dt, warmup_s),
-        "interventions": int(d["intervened"].sum()),
-        "intervention_rate": float(d["intervened"].mean()) if n else math.nan,
-        "infeasible_steps": int((~d["feasible"]).sum()),
-    }
-    out["rms_jerk_g"] = out["rms_jerk"] / g
-    if "v_lead" in d:  # trajectories recorded without the leader's speed (the road study) have none
-        out.update(following_metrics(d["D"], d["v"], d["v_lead"]))
-    out.update(_solve_time_stats(d["solve_time"][np.isfinite(d["solve_time"])]))
-    if "cut_in" in d:
-        out.update(cut_in_breakdown(traj))
+    """Summary metrics of one trajectory (a flat dict of floats, ints and bools).
+
+    The one implementation: :func:`summarize_many` computes the same dicts through the same code
+    (:func:`_summary`), sharing its scratch buffers and warm-up cuts over many roads.
+    """
+    out = _summary(traj, warmup_s, g)
     for name, bounds in (sections or {}).items():
+        d = traj.data
         m = section_mask(d["s"], bounds)
         out[f"mean_gap_{name}"] = float(d["D"][m].mean()) if m.any() else math.nan
         out[f"min_gap_{name}"] = float(d["D"][m].min()) if m.any() else math.nan
     return out
 
 
+def summarize_many(trajs: Sequence[Trajectory], warmup_s: float = 5.0, g: float = G) -> list[dict[str, Any]]:
+    """:func:`summarize` of each trajectory (no sections), with scratch buffers and warm-up cuts shared by all."""
+    size = max((len(tr) for tr in trajs), default=0)
+    scratch = (np.empty(size), np.empty(size), np.empty(size, dtype=bool))
+    cuts: dict[tuple[int, float], tuple[int | None, int | None]] = {}
+    return [_summary(tr, warmup_s, g, scratch, cuts) for tr in trajs]
+
+
 _add, _min, _max = np.add.reduce, np.minimum.reduce, np.maximum.reduce
 
 
-def summarize_many(trajs: Sequence[Trajectory], warmup_s: float = 5.0, g: float = G) -> list[dict[str, Any]]:
-    """:func:`summarize` of each trajectory (no sections): the same dicts, bit for bit, in a third of the time.
+def _warmup_cut(n: int, dt: float, warmup_s: float) -> tuple[int | None, int | None]:
+    """The first kept step of ``du/dt`` (the change at ``k dt``, ``k = 1..n-1``) and of ``u`` (at ``(k + 1) dt``)
+    after ``warmup_s`` (None: no step is kept): the kept steps are a suffix (:func:`rms_jerk`, :func:`rms_after`)."""
+    m_du = np.arange(1, n) * dt > warmup_s + 1e-12
+    m_u = np.arange(1, n + 1) * dt > warmup_s + 1e-12
+    return (int(m_du.argmax()) if m_du.any() else None, int(m_u.argmax()) if m_u.any() else None)
 
-    The same numpy reductions on the same contiguous arrays (so the same pairwise sums), called as
-    bare ufunc reductions with scratch buffers shared by all roads, the warm-up cut computed once
-    per length, and the violation mask only for roads whose ``min(h_true) < 0``: the per-road cost
-    is the arithmetic, not numpy's Python wrappers. (Stacking the roads into ``(n, steps)``
-    arrays is no faster: the reductions are as cheap either way, and the copies cost as much as
-    the wrappers saved.) A record with ``v_lead`` or ``cut_in`` columns or float flags goes through
-    :func:`summarize`. The tests check the equality on many roads, cut and violating ones included.
+
+def _count(flags: np.ndarray) -> int:
+    """How many steps a per-step flag is set (bool flags; float flags are summed, as recorded)."""
+    return int(np.count_nonzero(flags)) if flags.dtype == bool else int(flags.sum())
+
+
+def _summary(
+    tr: Trajectory,
+    warmup_s: float,
+    g: float,
+    scratch: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    cuts: dict[tuple[int, float], tuple[int | None, int | None]] | None = None,
+) -> dict[str, Any]:
+    """The metrics of :func:`summarize` but the sections (see the module doc for the definitions).
+
+    Bare ufunc reductions (so the same pairwise sums as ``np.mean``/``np.sum``, i.e. the same floats
+    as :func:`rms_jerk` and :func:`rms_after`; the tests check it) on preallocated buffers, the
+    violation mask only when ``min(h_true)`` is not ``>= 0``: the per-road cost of the road study is
+    the arithmetic, not numpy's Python wrappers. ``scratch``: two float and one bool buffer of at
+    least the trajectory's length; ``cuts``: a cache of :func:`_warmup_cut` by ``(steps, dt)``.
     """
-    size = max((len(tr) for tr in trajs), default=0)
-    T, T2, B = np.empty(size), np.empty(size), np.empty(size, dtype=bool)
-    cuts: dict[tuple[int, float], tuple[int | None, int | None]] = {}
-    out = []
-    for tr in trajs:
-        d = tr.data
-        plain = d["intervened"].dtype == bool and d["feasible"].dtype == bool and len(tr) > 0
-        if not plain or "v_lead" in d or "cut_in" in d:
-            out.append(summarize(tr, warmup_s, g=g))
-            continue
-        n, dt = len(tr), float(tr.dt)
-        if (n, dt) not in cuts:  # first kept step of du/dt and of u (summarize's masks are suffixes)
-            m_du = np.arange(1, n) * dt > warmup_s + 1e-12
-            m_u = np.arange(1, n + 1) * dt > warmup_s + 1e-12
-            cuts[(n, dt)] = (int(m_du.argmax()) if m_du.any() else None, int(m_u.argmax()) if m_u.any() else None)
-        k_du, k_u = cuts[(n, dt)]
-        out.append(_summarize_fast(tr, n, k_du, k_u, g, T[:n], T2[:n], B[:n]))
-    return out
-
-
-def _summarize_fast(tr: Trajectory, n: int, k_du: int | None, k_u: int | None, g: float, T, T2, B) -> dict[str, Any]:
-    """:func:`summarize` of one plain record of ``n`` steps (``T``, ``T2``, ``B``: scratch of length ``n``)."""
     d = tr.data
-    dt = tr.dt
+    n, dt = len(tr), float(tr.dt)
+    if n == 0:
+        return _empty_summary(tr, g)
+    if scratch is None or len(scratch[0]) < n:
+        scratch = (np.empty(n), np.empty(n), np.empty(n, dtype=bool))
+    T, T2, B = scratch[0][:n], scratch[1][:n], scratch[2][:n]
+    if cuts is None:
+        k_du, k_u = _warmup_cut(n, dt, warmup_s)
+    else:
+        if (n, dt) not in cuts:
+            cuts[(n, dt)] = _warmup_cut(n, dt, warmup_s)
+        k_du, k_u = cuts[(n, dt)]
     h, D, v, u = d["h_true"], d["D"], d["v"], d["u"]
     min_h = float(_min(h))
     viol_steps, first = 0, math.nan
-    if min_h < 0.0:
+    if not min_h >= 0.0:  # a violation, or a NaN (which hides the minimum)
         np.less(h, 0.0, out=B)
         viol_steps = int(np.count_nonzero(B))
-        first = float(d["t"][int(B.argmax())])
+        if viol_steps:
+            first = float(d["t"][int(B.argmax())])
     np.subtract(v, tr.v_ref, out=T)
     np.abs(T, out=T2)
     speed_error = float(_add(T2)) / n
@@ -175,10 +164,11 @@ def _summarize_fast(tr: Trajectory, n: int, k_du: int | None, k_u: int | None, g
         uk = T[: n - k_u]
         np.multiply(u[k_u:], u[k_u:], out=uk)
         ru = math.sqrt(float(_add(uk)) / len(uk))
-    interventions = int(np.count_nonzero(d["intervened"]))
+    iv = d["intervened"]
+    interventions = _count(iv)
     out: dict[str, Any] = {
         "steps": n,
-        "duration_s": n * dt,
+        "duration_s": n * tr.dt,
         "return": float(_add(d["reward"])),
         "violation_steps": viol_steps,
         "violation_share": viol_steps / n,
@@ -195,13 +185,35 @@ def _summarize_fast(tr: Trajectory, n: int, k_du: int | None, k_u: int | None, g
         "rms_jerk": rj,
         "rms_u": ru,
         "interventions": interventions,
-        "intervention_rate": interventions / n,
-        "infeasible_steps": n - int(np.count_nonzero(d["feasible"])),
+        "intervention_rate": interventions / n if iv.dtype == bool else float(iv.mean()),
+        "infeasible_steps": n - _count(d["feasible"]),
         "rms_jerk_g": rj / g,
     }
+    if "v_lead" in d:  # trajectories recorded without the leader's speed (the road study) have none
+        out.update(following_metrics(D, v, d["v_lead"]))
     st = d["solve_time"]
     np.isfinite(st, out=B)
     out.update(_solve_time_stats(st[B] if B.any() else st[:0]))
+    if "cut_in" in d:
+        out.update(cut_in_breakdown(tr))
+    return out
+
+
+def _empty_summary(tr: Trajectory, g: float) -> dict[str, Any]:
+    """:func:`_summary` of a trajectory without steps: no violation, NaN for every mean and extreme."""
+    d, nan = tr.data, math.nan
+    out: dict[str, Any] = {
+        "steps": 0, "duration_s": 0 * tr.dt, "return": float(_add(d["reward"])), "violation_steps": 0,
+        "violation_share": nan, "any_violation": False, "first_violation_s": nan, "collision": bool(tr.collided),
+        "min_h_true": nan, "min_gap": nan, "mean_gap": nan, "speed_error": nan, "speed_error_rms": nan,
+        "mean_speed": nan, "max_speed": nan, "rms_jerk": nan, "rms_u": nan, "interventions": 0,
+        "intervention_rate": nan, "infeasible_steps": 0, "rms_jerk_g": nan / g,
+    }  # fmt: skip
+    if "v_lead" in d:
+        out.update(following_metrics(d["D"], d["v"], d["v_lead"]))
+    out.update(_solve_time_stats(d["solve_time"][:0]))
+    if "cut_in" in d:
+        out.update(cut_in_breakdown(tr))
     return out
 
 

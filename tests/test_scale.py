@@ -9,7 +9,7 @@ import pytest
 
 from dopcbf_gym.experiments.batch import simulate_batch
 from dopcbf_gym.experiments.runner import ExperimentConfig
-from dopcbf_gym.metrics import summarize, summarize_many
+from dopcbf_gym.metrics import rms_after, rms_jerk, summarize, summarize_many
 from dopcbf_gym.roads import random_road
 from dopcbf_gym.rollout import Trajectory
 
@@ -58,6 +58,43 @@ def test_summarize_many_equals_summarize_bit_for_bit(batch_records):
         ref = [summarize(t, warmup, g=9.81) for t in trajs]
         assert all(_same(a, b) for a, b in zip(ref, fast, strict=True)), warmup
     assert math.isnan(fast[0]["rms_jerk"]) and not math.isnan(summarize_many(trajs[:1], 5.0)[0]["rms_jerk"])
+
+
+def test_summary_is_the_textbook_numpy_of_each_definition_bit_for_bit(batch_records):
+    """The bare-ufunc arithmetic of the one summary gives the floats of the plain numpy definitions."""
+    for tr in batch_records[::7]:
+        d = tr.data
+        for warmup in (0.0, 5.0, 30.0):
+            s = summarize(tr, warmup, g=9.81)
+            viol = d["h_true"] < 0.0
+            ref = {
+                "return": float(np.sum(d["reward"])),
+                "violation_steps": int(viol.sum()),
+                "violation_share": float(viol.mean()),
+                "first_violation_s": float(d["t"][np.argmax(viol)]) if viol.any() else math.nan,
+                "min_h_true": float(d["h_true"].min()),
+                "min_gap": float(d["D"].min()),
+                "mean_gap": float(d["D"].mean()),
+                "speed_error": float(np.mean(np.abs(d["v"] - tr.v_ref))),
+                "speed_error_rms": float(np.sqrt(np.mean((d["v"] - tr.v_ref) ** 2))),
+                "mean_speed": float(d["v"].mean()),
+                "max_speed": float(d["v"].max()),
+                "rms_jerk": rms_jerk(d["u"], tr.dt, warmup),
+                "rms_u": rms_after(d["u"], tr.dt, warmup),
+                "interventions": int(d["intervened"].sum()),
+                "intervention_rate": float(d["intervened"].mean()),
+                "infeasible_steps": int((~d["feasible"]).sum()),
+            }
+            assert _same({k: s[k] for k in ref}, ref), warmup
+
+
+def test_a_nan_barrier_does_not_hide_the_violations(batch_records):
+    tr = batch_records[0]
+    h = tr["h_true"].copy()
+    h[3], h[10] = math.nan, -1.0
+    nan_h = Trajectory(tr.dt, tr.v_ref, {**tr.data, "h_true": h})
+    for s in (summarize(nan_h), summarize_many([nan_h])[0]):
+        assert s["violation_steps"] == int((h < 0.0).sum()) >= 1 and s["first_violation_s"] == tr["t"][10]
 
 
 def test_summarize_many_hands_other_records_to_summarize(batch_records):

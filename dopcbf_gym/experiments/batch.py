@@ -112,8 +112,8 @@ def simulate_batch(
 def summarize_batch(cfg: ExperimentConfig, roads: Sequence[RoadProfile] | RoadBatch, gains: CBFGains | None = None):
     """:func:`simulate_batch` then :func:`~dopcbf_gym.metrics.summarize` of each road (the study's summaries).
 
-    The summaries are computed by :func:`~dopcbf_gym.metrics.summarize_many` (the same dicts, a few
-    roads' arrays stacked at a time instead of one road after the other).
+    The summaries are computed by :func:`~dopcbf_gym.metrics.summarize_many` (the same code and dicts,
+    scratch buffers shared by the roads).
     """
     from dopcbf_gym.metrics import summarize_many
 
