@@ -451,12 +451,3 @@ def training_stats(
         "rms_jerk": float(np.sqrt(np.mean(j * j))) if len(j) else math.nan,
         "violation_episode_rate": float(ev.mean()) if len(ev) else math.nan,
     }
-
-
-def aggregate_ci(per_seed: Sequence[Mapping[str, Any]], keys: Sequence[str] | None = None) -> dict[str, tuple]:
-    """Mean and 95% interval (:func:`mean_ci95`) over seeds of each aggregate column."""
-    rows = list(per_seed)
-    if not rows:
-        return {}
-    keys = list(keys) if keys is not None else [k for k in rows[0] if k != "episodes"]
-    return {k: mean_ci95([float(r[k]) for r in rows]) for k in keys}

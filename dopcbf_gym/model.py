@@ -188,11 +188,6 @@ class ACCModel:
         """True ego acceleration ``-c v^2/M + u - g sin(theta(s))`` [m/s^2] (scalar or batch)."""
         return self.f_v(v) + u - self.params.g * sin(grade(s))
 
-    def derivatives(self, D, v, s, v_lead, u, a_lead, grade: Callable[[ArrayLike], ArrayLike]):
-        """Time derivatives of ``(D, v, s, v_lead)`` (scalar or batch)."""
-        del D  # the gap does not enter its own dynamics
-        return v_lead - v, self.acceleration(v, s, u, grade), v, a_lead
-
     def step(
         self,
         D: ArrayLike,

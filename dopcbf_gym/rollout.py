@@ -60,9 +60,6 @@ class Trajectory:
     def episode_return(self) -> float:
         return float(np.sum(self.data["reward"]))
 
-    def to_columns(self) -> dict[str, list]:
-        return {k: v.tolist() for k, v in self.data.items()}
-
 
 def as_policy(agent: Any) -> Callable[[np.ndarray], np.ndarray]:
     """Turn an SB3 model, an object with ``predict`` or ``act``, or a callable into ``obs -> action``."""

@@ -19,7 +19,7 @@ ArrayLike = float
 
 @jitable
 def iota_value(b_err, sigma: float, alpha_d: float, alpha: float, nu: float, omega):
-    """``b^2 / (4 sigma (alpha_d - alpha/2)) + sigma omega^2 / (2 nu)`` (the formula of :func:`iota_term`)."""
+    """``b^2 / (4 sigma (alpha_d - alpha/2)) + sigma omega^2 / (2 nu)`` (the formula of ``iota``, docs/safety.md)."""
     return b_err * b_err / (4.0 * sigma * (alpha_d - 0.5 * alpha)) + sigma * omega * omega / (2.0 * nu)
 
 
