@@ -49,8 +49,7 @@ import scipy.sparse as sp
 
 from dopcbf_gym import _validate as V
 from dopcbf_gym.clf import clf_minimiser, clf_row
-from dopcbf_gym.filter import SOLVERS as NOMINAL_SOLVERS  # noqa: E402 (the one list)
-from dopcbf_gym.filter import Filter, FilterConfig
+from dopcbf_gym.filter import SOLVERS, Filter, FilterConfig
 from dopcbf_gym.interface import piecewise_accel_to_action
 from dopcbf_gym.layers import LAYERS
 from dopcbf_gym.model import ACCModel, ArrayLike
@@ -181,7 +180,7 @@ class NominalController:
         self.clf = V.from_mapping(CLFParams, clf, "clf")
         self.layer = V.choice("layer", layer, LAYERS)
         self.gains = V.from_mapping(CBFGains, gains, "gains")
-        self.solver = V.choice("solver", solver, NOMINAL_SOLVERS)
+        self.solver = V.choice("solver", solver, SOLVERS)
         self.dt = V.positive("dt", dt)
         if d_hat_source is not None and not callable(d_hat_source):
             raise TypeError("d_hat_source must be callable")
