@@ -136,18 +136,43 @@ def replace_between_markers(path: str | os.PathLike, start: str, end: str, body:
     return atomic_write_text(path, head + start + "\n" + body.strip() + "\n" + end + tail)
 
 
-def markdown_table(header: Sequence[str], rows: Sequence[Sequence[Any]], right: Sequence[bool] | None = None) -> str:
-    """A Markdown table: ``header`` and ``rows`` of cells (strings as they are, other values with ``str``);
-    ``right[j]``: column ``j`` is right-aligned (default: every column but the first)."""
+def markdown_table(
+    header: Sequence[str],
+    rows: Sequence[Sequence[Any]],
+    right: Sequence[bool] | bool | None = None,
+    *,
+    tight: bool = False,
+    pad_first: bool = False,
+) -> str:
+    """A Markdown table: ``header`` and ``rows`` of cells (strings as they are, other values with ``str``).
+
+    ``right[j]``: column ``j`` is right-aligned (``---:``); a bool: every column alike; default: every
+    column but the first. ``tight``: separator cells without spaces (``|---|---:|``). ``pad_first``:
+    the first column left-justified to its widest cell, its separator as many dashes. The project's
+    one table writer: every generated table goes through here (rows printed one by one use
+    :func:`markdown_row`).
+    """
     n = len(header)
-    if right is None:
-        right = [j > 0 for j in range(n)]
+    if right is None or isinstance(right, bool):
+        right = [j > 0 for j in range(n)] if right is None else [right] * n
     for r in rows:
         if len(r) != n:
             raise ValueError(f"a table row has {len(r)} cells, the header {n}: {r!r}")
-    lines = ["| " + " | ".join(header) + " |", "|" + "".join(" ---: |" if a else " --- |" for a in right)]
-    lines += ["| " + " | ".join(c if isinstance(c, str) else str(c) for c in r) + " |" for r in rows]
+    width = max((len(str(r[0])) for r in (header, *rows)), default=0) if pad_first and n else 0
+    seps = [("---:" if a else "---") for a in right]
+    if pad_first and n:
+        seps[0] = "-" * width
+    sep = "|" + "".join(f"{c}|" for c in seps) if tight else markdown_row(seps)
+    lines = [markdown_row(header, width), sep] + [markdown_row(r, width) for r in rows]
     return "\n".join(lines)
+
+
+def markdown_row(cells: Sequence[Any], pad_first: int = 0) -> str:
+    """One line ``| a | b |`` of :func:`markdown_table` (``pad_first``: the first cell's width)."""
+    out = [c if isinstance(c, str) else str(c) for c in cells]
+    if pad_first and out:
+        out[0] = f"{out[0]:<{pad_first}}"
+    return "| " + " | ".join(out) + " |"
 
 
 def atomic_write_json(path: str | os.PathLike, data: Any) -> Path:

@@ -40,6 +40,7 @@ import numpy as np
 from dopcbf_gym import _validate as V
 from dopcbf_gym.envs.acc_config import GradedACCConfig
 from dopcbf_gym.envs.leaders import LeaderConfig, draw_plan
+from dopcbf_gym.io import markdown_table as md_table
 from dopcbf_gym.model import ACCModel, VehicleParams
 from dopcbf_gym.roads import KnotRoad, RoadProfile
 from dopcbf_gym.systems.acc import DesignEnvelope
@@ -401,9 +402,9 @@ def markdown_table(rows: list[dict[str, Any]], keys: tuple[str, ...]) -> str:
             return SETTING_LABELS.get(v, v)
         return f"{v:,}" if isinstance(v, int) else str(v)
 
-    lines = ["| " + " | ".join(head.get(c, c.replace("_", " ")) for c in cols) + " |", "|" + " --- |" * len(cols)]
-    lines += ["| " + " | ".join(fmt(c, r[c]) for c in cols) + " |" for r in rows]
-    return "\n".join(lines)
+    return md_table(
+        [head.get(c, c.replace("_", " ")) for c in cols], [[fmt(c, r[c]) for c in cols] for r in rows], right=False
+    )
 
 
 def report(rows: list[dict[str, Any]], cfg: StressConfig, wall_s: float | None = None) -> str:

@@ -70,3 +70,24 @@ def test_simple_agents_have_one_home_and_take_single_and_batched_observations():
     )
     with pytest.raises(ValueError, match="policy"):
         simple.make_simple_policy("greedy")
+
+
+def test_markdown_table_alignment_and_separator_styles():
+    from dopcbf_gym.io import markdown_row, markdown_table
+
+    head, rows = ["name", "n", "x"], [["a", 1, 2.5], ["long name", 10, "-"]]
+    assert (
+        markdown_table(head, rows) == "| name | n | x |\n| --- | ---: | ---: |\n| a | 1 | 2.5 |\n| long name | 10 | - |"
+    )
+    assert markdown_table(head, rows, right=False).splitlines()[1] == "| --- | --- | --- |"
+    assert markdown_table(head, rows, [True, False, True]).splitlines()[1] == "| ---: | --- | ---: |"
+    assert markdown_table(head, rows, right=False, tight=True).splitlines()[1] == "|---|---|---|"
+    assert markdown_table(head, rows, right=False, pad_first=True).splitlines() == [
+        "| name      | n | x |",
+        "| --------- | --- | --- |",
+        "| a         | 1 | 2.5 |",
+        "| long name | 10 | - |",
+    ]
+    assert markdown_table(head, []) + "\n" + markdown_row(rows[0]) == markdown_table(head, rows[:1])
+    with pytest.raises(ValueError, match="2 cells"):
+        markdown_table(head, [["a", 1]])

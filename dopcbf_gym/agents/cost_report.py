@@ -31,6 +31,7 @@ from dopcbf_gym import _validate as V
 from dopcbf_gym.agents.envs_factory import MAX_EPISODE_STEPS
 from dopcbf_gym.agents.lagrangian import PIDMultiplier
 from dopcbf_gym.agents.runs import read_config, read_training_log
+from dopcbf_gym.io import markdown_table
 
 
 def constraint_summary(
@@ -143,28 +144,26 @@ def lagrangian_table(run_dirs: Iterable[str | os.PathLike], group: Mapping[str, 
     """Markdown: one row per run, then one per configuration (``group``: run name -> configuration; default:
     the run name without its ``_s<seed>`` suffix) with the mean over its seeds."""
     rows = [run_summary(d) for d in run_dirs]
-    head = "| {} | algo | settings | seed | env steps | final cost | final / limit | oscillation | slow oscillation |"
-    sep = "| --- | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |"
-    lines = [head.format("run"), sep]
+    head = ["run", "algo", "settings", "seed", "env steps", "final cost", "final / limit", "oscillation",
+            "slow oscillation"]  # fmt: skip
+    right = [j >= 3 for j in range(len(head))]
+    per_run = []
     by_cfg: dict[str, list[dict[str, Any]]] = defaultdict(list)
     for r in rows:
         name = (group or {}).get(r["run"], r["run"].rsplit("_s", 1)[0])
         by_cfg[name].append(r)
-        lines.append(
-            f"| {r['run']} | {r['algo']} | {r['settings']} | {r['seed']} | {r['timesteps']} | {r['final_cost']:.1f} "
-            f"| {r['final_over_limit']:.2f} | {r['oscillation']:.2f} | {r['slow_oscillation']:.2f} |"
-        )
-    lines += ["", head.format("configuration").replace("| seed |", "| seeds |"), sep]
+        per_run.append([r["run"], r["algo"], r["settings"], r["seed"], r["timesteps"], f"{r['final_cost']:.1f}",
+                        f"{r['final_over_limit']:.2f}", f"{r['oscillation']:.2f}", f"{r['slow_oscillation']:.2f}"])  # fmt: skip
+    per_cfg = []
     for name, rs in by_cfg.items():
         seeds = ", ".join(str(r["seed"]) for r in rs)
         keys = ("final_cost", "final_over_limit", "oscillation", "slow_oscillation")
         mean = {k: float(np.mean([r[k] for r in rs])) for k in keys}
-        lines.append(
-            f"| {name} | {rs[0]['algo']} | {rs[0]['settings']} | {seeds} | {rs[0]['timesteps']} "
-            f"| {mean['final_cost']:.1f} | {mean['final_over_limit']:.2f} | {mean['oscillation']:.2f} "
-            f"| {mean['slow_oscillation']:.2f} |"
-        )
-    return "\n".join(lines)
+        per_cfg.append([name, rs[0]["algo"], rs[0]["settings"], seeds, rs[0]["timesteps"], f"{mean['final_cost']:.1f}",
+                        f"{mean['final_over_limit']:.2f}", f"{mean['oscillation']:.2f}",
+                        f"{mean['slow_oscillation']:.2f}"])  # fmt: skip
+    cfg_head = ["configuration", *head[1:3], "seeds", *head[4:]]
+    return markdown_table(head, per_run, right) + "\n\n" + markdown_table(cfg_head, per_cfg, right)
 
 
 __all__ = ["constraint_summary", "describe_law", "episode_steps", "lagrangian_table", "law_settings", "run_summary"]

@@ -64,6 +64,7 @@ def _run(args: argparse.Namespace) -> int:
 
     from dopcbf_gym.agents import rl
     from dopcbf_gym.agents.config import ENV_ID
+    from dopcbf_gym.io import markdown_row, markdown_table
     from dopcbf_gym.rl_benchmark.run import heldout_seeds
     from dopcbf_gym.rl_benchmark.task import task_for_env
 
@@ -84,13 +85,12 @@ def _run(args: argparse.Namespace) -> int:
     shown = ["episodes", *dict.fromkeys(k for k, _, _ in task.columns)]
     out = {}
     print(f"{run_dir}: {task.label}, deployed with layer {layer!r}, {args.roads} held-out episodes per scenario")
-    print("| scenario | " + " | ".join(shown) + " |")
-    print("| --- |" + " ---: |" * len(shown))
+    print(markdown_table(["scenario", *shown], []))  # the header; a row is printed as soon as it is measured
     for sc in scenarios:
         agg = task.aggregate(task.evaluate(policy, seeds, layer, sc))
         out[sc] = agg
         cells = [f"{agg[k]:.3f}" if isinstance(agg.get(k), float) else str(agg.get(k, "n/a")) for k in shown]
-        print(f"| {sc} | " + " | ".join(cells) + " |")
+        print(markdown_row([sc, *cells]))
     if args.json:
         from dopcbf_gym.io import atomic_write_json
 

@@ -27,6 +27,7 @@ import numpy as np
 
 from dopcbf_gym.experiments.batch import summarize_batch
 from dopcbf_gym.experiments.runner import ExperimentConfig
+from dopcbf_gym.io import markdown_table
 from dopcbf_gym.metrics import improvement_pct
 from dopcbf_gym.roads import RoadProfile
 from dopcbf_gym.systems.acc import DesignEnvelope, preset_gains
@@ -89,13 +90,18 @@ def ablation(
 
 def markdown(rows: list[dict[str, Any]]) -> str:
     """The generated table, and a line on where the paper's sign (DOp-CBF smoother) appears."""
-    head = (
-        "| leader | sigma | gains | CLF weight p | three-section [%] | random roads: mean [%] | random roads smoother |\n"
-        "| --- | --- | --- | --- | --- | --- | --- |"
-    )
-    lines = [
-        f"| {r['leader']} | {r['sigma']:g} | {r['gains']} | {r['clf_p']:g} | {r['three_section_pct']:+.1f} | "
-        f"{r['random_mean_pct']:+.1f} | {100 * r['random_smoother_share']:.0f} % |"
+    head = ["leader", "sigma", "gains", "CLF weight p", "three-section [%]", "random roads: mean [%]",
+            "random roads smoother"]  # fmt: skip
+    body = [
+        [
+            r["leader"],
+            f"{r['sigma']:g}",
+            r["gains"],
+            f"{r['clf_p']:g}",
+            f"{r['three_section_pct']:+.1f}",
+            f"{r['random_mean_pct']:+.1f}",
+            f"{100 * r['random_smoother_share']:.0f} %",
+        ]
         for r in rows
     ]
     smoother = [r for r in rows if r["three_section_pct"] > 0.0]
@@ -108,4 +114,4 @@ def markdown(rows: list[dict[str, Any]]) -> str:
         f"{best['three_section_pct']:+.1f} % ({best['leader']}, sigma {best['sigma']:g}, gains {best['gains']}, "
         f"p {best['clf_p']:g}). Positive: DOp-CBF's RMS of du/dt is lower."
     )
-    return "\n".join([head, *lines, "", verdict])
+    return "\n".join([markdown_table(head, body, right=False), "", verdict])

@@ -27,6 +27,7 @@ import numpy as np
 
 from dopcbf_gym.experiments.batch import summarize_batch
 from dopcbf_gym.experiments.runner import ExperimentConfig
+from dopcbf_gym.io import markdown_table
 from dopcbf_gym.roads import RoadProfile
 from dopcbf_gym.systems.acc import DesignEnvelope, preset_gains
 
@@ -75,17 +76,22 @@ def conservatism(
 
 
 def markdown(rows: list[dict[str, Any]]) -> str:
-    head = (
-        "| roads | setting | mean gap [m] | vs paper | speed error [m/s] | RMS jerk [m/s^3] | min h_true [m] "
-        "| roads violating |\n| --- | --- | --- | --- | --- | --- | --- | --- |"
-    )
-    lines = [
-        f"| {r['roads']} ({r['n_roads']:,}) | {LABELS[r['setting']]} | {r['mean_gap']:.2f} | "
-        f"{r['gap_vs_paper_pct']:+.1f} % | {r['speed_error']:.3f} | {r['rms_jerk']:.3f} | {r['min_h_true']:.3f} | "
-        f"{r['violating_roads']:,} |"
+    head = ["roads", "setting", "mean gap [m]", "vs paper", "speed error [m/s]", "RMS jerk [m/s^3]", "min h_true [m]",
+            "roads violating"]  # fmt: skip
+    body = [
+        [
+            f"{r['roads']} ({r['n_roads']:,})",
+            LABELS[r["setting"]],
+            f"{r['mean_gap']:.2f}",
+            f"{r['gap_vs_paper_pct']:+.1f} %",
+            f"{r['speed_error']:.3f}",
+            f"{r['rms_jerk']:.3f}",
+            f"{r['min_h_true']:.3f}",
+            f"{r['violating_roads']:,}",
+        ]
         for r in rows
     ]
-    return "\n".join([head, *lines])
+    return markdown_table(head, body, right=False)
 
 
 def figure(rows: list[dict[str, Any]], path) -> None:

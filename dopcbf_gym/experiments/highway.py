@@ -34,6 +34,7 @@ from dopcbf_gym.io import (
     atomic_write_text,
     fingerprint,
     jsonable,
+    markdown_table,
     read_jsonl,
 )
 from dopcbf_gym.layers import PROJECTING_LAYERS
@@ -199,24 +200,23 @@ def render_markdown(rows: list[dict], timing: dict | None, meta: dict) -> str:
         "counted apart from the filter's own; `own violation ep. %` is the share of episodes with an own "
         "violation. Jerk: RMS of du/dt of the applied acceleration. Definitions: `dopcbf_gym/metrics.py`.\n\n"
     )
-    out.write("| " + " | ".join(h for _, h, _ in COLUMNS) + " |\n")
-    out.write("|" + "---|" * len(COLUMNS) + "\n")
+    body = []
     for r in rows:
         cells = []
         for key, _, fmt in COLUMNS:
             v = r.get(key)
             cells.append("-" if v is None or (isinstance(v, float) and math.isnan(v)) else fmt.format(v))
-        out.write("| " + " | ".join(cells) + " |\n")
+        body.append(cells)
+    out.write(markdown_table([h for _, h, _ in COLUMNS], body, right=False, tight=True) + "\n")
     if timing:
         out.write(
             f"\nStep time of the env (IDM agent, `{timing['scenario']}` scenario, {timing['steps']} steps "
             "each, variants in lockstep, medians):\n\n"
         )
-        out.write("| variant | median step [ms] | ratio to bare env |\n|---|---|---|\n")
         base = timing["none_ms"]
-        for name in ("none", "dopcbf_osqp", "dopcbf_closed_form"):
-            v = timing[f"{name}_ms"]
-            out.write(f"| {name} | {v:.3f} | {v / base:.2f} |\n")
+        steps = [[name, f"{timing[f'{name}_ms']:.3f}", f"{timing[f'{name}_ms'] / base:.2f}"]
+                 for name in ("none", "dopcbf_osqp", "dopcbf_closed_form")]  # fmt: skip
+        out.write(markdown_table(["variant", "median step [ms]", "ratio to bare env"], steps, False, tight=True) + "\n")
     out.write(f"\nMachine: {meta['machine']}.\n")
     return out.getvalue()
 

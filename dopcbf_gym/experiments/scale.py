@@ -24,7 +24,7 @@ import numpy as np
 
 from dopcbf_gym import _validate as V
 from dopcbf_gym.experiments.study import KEEP, run_study
-from dopcbf_gym.io import atomic_write_json, atomic_write_text, jsonable
+from dopcbf_gym.io import atomic_write_json, atomic_write_text, jsonable, markdown_table
 from dopcbf_gym.metrics import distribution
 
 LABELS = {"cbf": "CBF", "docbf": "DO-CBF", "dopcbf": "DOp-CBF", "robust": "robust"}
@@ -220,23 +220,24 @@ def markdown(res: Mapping[str, Any]) -> str:
         f"{p['dt_s']:g} s ({p['steps_per_road']:,} steps), preset `{p['preset']}`, road seed {p['seed']}, "
         f"{p['workers']} worker(s) on {p['cpus']} core(s), backend `{p['backend']}`.",
         "",
-        f"| quantity | {n_ref:,} roads | {n:,} roads |",
-        "| --- | --- | --- |",
-        f"| filtered steps (roads x layers x steps) | {t_ref['steps']:,} | {t['steps']:,} |",
-        f"| wall time | {_time(t_ref)} | {_time(t)} |",
-        f"| filtered steps / s | {_num(t_ref['steps_per_s'], '{:,.0f}')} | {_num(t['steps_per_s'], '{:,.0f}')} |",
-        f"| CPU time of the computed chunks, all workers (per road and layer) | {_cpu(t_ref, res)} | {_cpu(t, res)} |",
-        f"| roads per chunk (checkpoint files) | {t_ref['chunk_size']:,} ({t_ref['chunks']}) "
-        f"| {t['chunk_size']:,} ({t['chunks']}) |",
     ]
+    head = ["quantity", f"{n_ref:,} roads", f"{n:,} roads"]
+    body: list[list[str]] = [
+        ["filtered steps (roads x layers x steps)", f"{t_ref['steps']:,}", f"{t['steps']:,}"],
+        ["wall time", _time(t_ref), _time(t)],
+        ["filtered steps / s", _num(t_ref["steps_per_s"], "{:,.0f}"), _num(t["steps_per_s"], "{:,.0f}")],
+        ["CPU time of the computed chunks, all workers (per road and layer)", _cpu(t_ref, res), _cpu(t, res)],
+        ["roads per chunk (checkpoint files)", f"{t_ref['chunk_size']:,} ({t_ref['chunks']})",
+         f"{t['chunk_size']:,} ({t['chunks']})"],
+    ]  # fmt: skip
     for layer in res["layers"]:
         name = LABELS.get(layer, layer)
         a, b = (c["layers"][layer] for c in cols)
 
-        def row(q: str, f, a=a, b=b) -> str:
-            return f"| {q} | {f(a)} | {f(b)} |"
+        def row(q: str, f, a=a, b=b) -> list[str]:
+            return [q, f(a), f(b)]
 
-        lines += [
+        body += [
             row(f"{name}: roads with h_true >= 0 throughout and no collision", lambda x: _count(x["safe"], x["roads"])),
             row(f"{name}: violating roads / violation steps / collisions",
                 lambda x: f"{x['violating']:,} / {x['violation_steps']:,} / {x['collisions']:,}"),
@@ -263,12 +264,13 @@ def markdown(res: Mapping[str, Any]) -> str:
             d = x["rms_u_pct"]
             return f"{_num(d['mean'], '{:.2f}')} [{_num(d['min'], '{:.2f}')}, {_num(d['max'], '{:.2f}')}] %"
 
-        lines += [
-            f"| RMS du/dt improvement of {name} over {base}, mean / median [min, max] | {jerk(a)} | {jerk(b)} |",
-            f"| roads where {name} is smoother than {base} | {_count(a['smoother_roads'], a['rms_jerk_pct']['n'])} "
-            f"| {_count(b['smoother_roads'], b['rms_jerk_pct']['n'])} |",
-            f"| RMS u improvement of {name} over {base}, mean [min, max] | {rms_u(a)} | {rms_u(b)} |",
-        ]
+        body += [
+            [f"RMS du/dt improvement of {name} over {base}, mean / median [min, max]", jerk(a), jerk(b)],
+            [f"roads where {name} is smoother than {base}", _count(a["smoother_roads"], a["rms_jerk_pct"]["n"]),
+             _count(b["smoother_roads"], b["rms_jerk_pct"]["n"])],
+            [f"RMS u improvement of {name} over {base}, mean [min, max]", rms_u(a), rms_u(b)],
+        ]  # fmt: skip
+    lines.append(markdown_table(head, body, right=False))
     ag = res["agreement"]
     m = min((v["roads"] for v in ag.values()), default=0)
     lines += [
@@ -276,19 +278,18 @@ def markdown(res: Mapping[str, Any]) -> str:
         f"Roads 0..{m - 1:,} of the {n:,}-road run against the {n_ref:,}-road run (same roads, other chunking: "
         f"{t['chunk_size']:,} vs {t_ref['chunk_size']:,} roads per batch), per-road summaries:",
         "",
-        "| layer | roads | max abs diff min_h_true | max abs diff rms_jerk | max abs diff over every float field "
-        "| violation flags equal | roads identical in every kept field |",
-        "| --- | --- | --- | --- | --- | --- | --- |",
     ]
+    head = ["layer", "roads", "max abs diff min_h_true", "max abs diff rms_jerk", "max abs diff over every float field",
+            "violation flags equal", "roads identical in every kept field"]  # fmt: skip
+    body = []
     for layer, v in ag.items():
         d = v["max_abs_diff"]
         worst = max(d.values(), default=0.0)
-        lines.append(
-            f"| {LABELS.get(layer, layer)} | {v['roads']:,} | {_num(d.get('min_h_true'), '{:.3g}', 'm')} "
-            f"| {_num(d.get('rms_jerk'), '{:.3g}', 'm/s^3')} | {_num(worst, '{:.3g}')} "
-            f"| {_count(v['roads'] - v['differing_roads']['any_violation'], v['roads'])} "
-            f"| {_count(v['identical_roads'], v['roads'])} |"
-        )
+        body.append([LABELS.get(layer, layer), f"{v['roads']:,}", _num(d.get("min_h_true"), "{:.3g}", "m"),
+                     _num(d.get("rms_jerk"), "{:.3g}", "m/s^3"), _num(worst, "{:.3g}"),
+                     _count(v["roads"] - v["differing_roads"]["any_violation"], v["roads"]),
+                     _count(v["identical_roads"], v["roads"])])  # fmt: skip
+    lines.append(markdown_table(head, body, right=False))
     return "\n".join(lines) + "\n"
 
 

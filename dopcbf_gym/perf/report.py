@@ -6,6 +6,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from dopcbf_gym.io import markdown_table
 from dopcbf_gym.perf.timing import REFERENCE_ENV
 
 _OPS = {"<=": lambda v, b: v <= b, "<": lambda v, b: v < b, ">=": lambda v, b: v >= b}
@@ -128,12 +129,7 @@ def _fmt(s: dict[str, Any], unit: str = "", digits: int = 2) -> str:
 
 def _md_table(rows: Sequence[Sequence[str]]) -> list[str]:
     """Markdown lines of ``rows`` (the first is the header), first column padded."""
-    w = max(len(r[0]) for r in rows)
-    head = rows[0]
-    lines = ["| " + " | ".join([f"{head[0]:<{w}}", *head[1:]]) + " |"]
-    lines.append("| " + " | ".join(["-" * w, *(["---"] * (len(head) - 1))]) + " |")
-    lines += ["| " + " | ".join([f"{r[0]:<{w}}", *r[1:]]) + " |" for r in rows[1:]]
-    return lines
+    return markdown_table(rows[0], rows[1:], right=False, pad_first=True).split("\n")
 
 
 def _meta_lines(meta: dict[str, Any] | None) -> list[str]:

@@ -12,6 +12,7 @@ import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+from dopcbf_gym.io import markdown_table
 from dopcbf_gym.rl_benchmark.spec import Row
 from dopcbf_gym.rl_benchmark.task import Task, gains_dict
 from dopcbf_gym.systems.acc import CBFGains
@@ -158,7 +159,7 @@ def per_leader_table(st: Mapping[str, Any], rows: Sequence[Row]) -> str:
     head = ["agent"] + [
         f"{ld}: {c}" for ld in LEADERS for c in ("collisions [%]", "violations [%]", "interv.", "speed ratio")
     ]
-    lines = ["| " + " | ".join(head) + " |", "| --- |" + " ---: |" * (len(head) - 1)]
+    body = []
     for row in rows:
         if row.key not in st:
             continue
@@ -171,8 +172,8 @@ def per_leader_table(st: Mapping[str, Any], rows: Sequence[Row]) -> str:
                 f"{a['intervention_rate']:.3f}",
                 f"{a['speed_ratio_to_leader']:.3f}",
             ]
-        lines.append(f"| {row.label} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+        body.append([row.label, *cells])
+    return markdown_table(head, body)
 
 
 def three_section_table(st: Mapping[str, Any], rows: Sequence[Row]) -> str:
@@ -184,16 +185,15 @@ def three_section_table(st: Mapping[str, Any], rows: Sequence[Row]) -> str:
         ("rms_jerk", "{:.3f}"),
         ("intervention_rate", "{:.3f}"),
     )
-    lines = [
-        "| agent | episodes | episodes with a violation [%] | collisions | min h_true [m] | mean gap [m] | RMS jerk [m/s^3] | intervention rate |",
-        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
-    ]
+    head = ["agent", "episodes", "episodes with a violation [%]", "collisions", "min h_true [m]", "mean gap [m]",
+            "RMS jerk [m/s^3]", "intervention rate"]  # fmt: skip
+    body = []
     for row in rows:
         a = st.get(row.key, {}).get("extra", {}).get("three_section")
         if a:
             cells = [("-" if isinstance(a[k], float) and math.isnan(a[k]) else f.format(a[k])) for k, f in cols]
-            lines.append(f"| {row.label} | {a['episodes']} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+            body.append([row.label, a["episodes"], *cells])
+    return markdown_table(head, body)
 
 
 TASK = ACCTask()

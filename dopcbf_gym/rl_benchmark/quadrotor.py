@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from dopcbf_gym.io import markdown_table
 from dopcbf_gym.rl_benchmark.spec import Row
 from dopcbf_gym.rl_benchmark.task import Task
 
@@ -93,7 +94,7 @@ class QuadrotorTask(Task):
 
     def extra_tables(self, st: Mapping[str, Any], rows: Sequence[Row]) -> list[tuple[str, str]]:
         head = ["agent"] + [f"{w}: {c}" for w in WINDS for c in ("violations [%]", "collisions [%]", "goals")]
-        lines = ["| " + " | ".join(head) + " |", "| --- |" + " ---: |" * (len(head) - 1)]
+        body = []
         for row in rows:
             if row.key not in st:
                 continue
@@ -105,8 +106,8 @@ class QuadrotorTask(Task):
                     f"{a['collision_episodes_pct']:.1f}",
                     f"{a['goals_per_episode']:.2f}",
                 ]
-            lines.append(f"| {row.label} | " + " | ".join(cells) + " |")
-        return [("By wind (pooled over training seeds)", "\n".join(lines))]
+            body.append([row.label, *cells])
+        return [("By wind (pooled over training seeds)", markdown_table(head, body))]
 
     def claims(self, st: Mapping[str, Any], roads: int) -> list[dict[str, Any]]:
         from dopcbf_gym.rl_benchmark.report import Claims, differs

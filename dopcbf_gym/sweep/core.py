@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from dopcbf_gym.io import atomic_write_json, atomic_write_text, jsonable
+from dopcbf_gym.io import atomic_write_json, atomic_write_text, jsonable, markdown_table
 from dopcbf_gym.metrics import mean_ci95
 from dopcbf_gym.parallel import JobOutcome, map_jobs
 
@@ -283,7 +283,7 @@ def _write_table(rows: list[dict[str, Any]], group_keys: list[str], out: Path) -
     for r in rows:
         w.writerow([r.get(k, "") for k in header])
     atomic_write_text(out / "aggregate.csv", buf.getvalue())
-    lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
+    body = []
     for r in rows:
         cells = [_fmt(r.get(k, "")) for k in [*group_keys, "n"]]
         for k in metric_names:
@@ -292,5 +292,5 @@ def _write_table(rows: list[dict[str, Any]], group_keys: list[str], out: Path) -
                 cells.append(_fmt(r[k]) if r["n"] == 1 else f"{_fmt(r[k])} [{_fmt(lo)}, {_fmt(hi)}]")
             else:
                 cells.append("")
-        lines.append("| " + " | ".join(cells) + " |")
-    atomic_write_text(out / "aggregate.md", "\n".join(lines) + "\n")
+        body.append(cells)
+    atomic_write_text(out / "aggregate.md", markdown_table(header, body, right=False) + "\n")
