@@ -45,6 +45,10 @@ from numba.extending import overload, register_jitable
 #: a formula that runs in Python (floats or arrays) and compiles inside the kernel
 jitable = register_jitable
 
+#: what a :func:`jitable` formula takes and returns: a float (the scalar path, and the kernel's) or a
+#: numpy array of them with a leading batch axis (annotation only: numba ignores it)
+FloatOrArray = float | np.ndarray
+
 
 def _arr(*xs) -> bool:
     for x in xs:  # noqa: SIM110 (a loop: faster than any() on the scalar path)
@@ -440,6 +444,6 @@ class FastCall:
 
 
 __all__ = [
-    "CacheWarning", "FastCall", "FolderCache", "cache_dir", "compiled", "source_digest", "absolute", "clip", "exp",
+    "CacheWarning", "FastCall", "FloatOrArray", "FolderCache", "cache_dir", "compiled", "source_digest", "absolute", "clip", "exp",
     "isfinite", "jitable", "log", "logical_not", "maximum", "minimum", "sin", "where", "zeros_like",
 ]  # fmt: skip

@@ -15,7 +15,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from dopcbf_gym._jit import clip, jitable, where
+from dopcbf_gym._jit import FloatOrArray, clip, jitable, where
 
 
 @runtime_checkable
@@ -113,7 +113,7 @@ class EnvInterface:
 
 
 @jitable
-def piecewise_action_to_accel(a: float, u_min: float, u_max: float) -> float:
+def piecewise_action_to_accel(a: FloatOrArray, u_min: float, u_max: float) -> FloatOrArray:
     """Map a normalised action in ``[-1, 1]`` to ``[u_min, u_max]`` with ``0 -> 0``.
 
     ``a in [-1, 0]`` scales maximal braking, ``a in [0, 1]`` maximal traction, so that an
@@ -123,6 +123,6 @@ def piecewise_action_to_accel(a: float, u_min: float, u_max: float) -> float:
 
 
 @jitable
-def piecewise_accel_to_action(u: float, u_min: float, u_max: float) -> float:
+def piecewise_accel_to_action(u: FloatOrArray, u_min: float, u_max: float) -> FloatOrArray:
     """Inverse of :func:`piecewise_action_to_accel` (clipped to ``[-1, 1]``)."""
     return clip(where(u < 0.0, u / -u_min, u / u_max), -1.0, 1.0)

@@ -25,18 +25,17 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 
 from dopcbf_gym import _validate as V
-from dopcbf_gym._jit import jitable, maximum, minimum, sin, where
+from dopcbf_gym._jit import FloatOrArray, jitable, maximum, minimum, sin, where
 from dopcbf_gym.roads import grade_at
-
-ArrayLike = float | np.ndarray
 
 
 @jitable
-def drag_accel(v: ArrayLike, drag_per_mass: float) -> ArrayLike:
+def drag_accel(v: FloatOrArray, drag_per_mass: float) -> FloatOrArray:
     """Drag deceleration ``-(c / M) v^2`` [m/s^2]."""
     return -drag_per_mass * v * v
 
@@ -128,6 +127,11 @@ class VehicleParams:
         object.__setattr__(self, "u_max", u_max)
 
     @property
+    def accel_bounds(self) -> tuple[float, float]:
+        """``(u_min, u_max)`` [m/s^2] as floats (the fields are ``None`` only until ``__post_init__`` fills the defaults)."""
+        return cast(float, self.u_min), cast(float, self.u_max)  # set to floats by __post_init__
+
+    @property
     def d_max(self) -> float:
         """Largest disturbance the designer plans for, ``g sin(theta_max)`` [m/s^2] (worst decline)."""
         return self.g * math.sin(self.theta_max)
@@ -144,7 +148,7 @@ class ACCModel:
     params: VehicleParams = field(default_factory=VehicleParams)
 
     # --- the control-affine pieces -------------------------------------------------------
-    def f_v(self, v: ArrayLike) -> ArrayLike:
+    def f_v(self, v: FloatOrArray) -> FloatOrArray:
         """Drag deceleration ``-c v^2 / M`` [m/s^2]."""
         return drag_accel(v, self.drag_per_mass)
 
@@ -153,7 +157,7 @@ class ACCModel:
         """``c / M`` [1/m]."""
         return self.params.drag / self.params.mass
 
-    def f(self, x: np.ndarray, v_lead: ArrayLike) -> np.ndarray:
+    def f(self, x: np.ndarray, v_lead: FloatOrArray) -> np.ndarray:
         """Drift ``[v_l - v, -c v^2/M]``; ``x`` has shape ``(..., 2)``."""
         x = np.asarray(x, dtype=float)
         return np.stack([v_lead - x[..., 1], self.f_v(x[..., 1])], axis=-1)
@@ -167,7 +171,7 @@ class ACCModel:
         """Disturbance direction ``[0, 1]`` (``d`` is an acceleration)."""
         return self.g1(x)
 
-    def disturbance(self, theta: ArrayLike) -> ArrayLike:
+    def disturbance(self, theta: FloatOrArray) -> FloatOrArray:
         """Along-road gravity ``d = -g sin(theta)`` [m/s^2] (theta > 0 uphill)."""
         return -self.params.g * sin(theta)
 
@@ -184,26 +188,26 @@ class ACCModel:
             )
 
     # --- the true plant ------------------------------------------------------------------
-    def acceleration(self, v, s, u, grade: Callable[[ArrayLike], ArrayLike]):
+    def acceleration(self, v, s, u, grade: Callable[[FloatOrArray], FloatOrArray]):
         """True ego acceleration ``-c v^2/M + u - g sin(theta(s))`` [m/s^2] (scalar or batch)."""
         return self.f_v(v) + u - self.params.g * sin(grade(s))
 
-    def derivatives(self, D, v, s, v_lead, u, a_lead, grade: Callable[[ArrayLike], ArrayLike]):
+    def derivatives(self, D, v, s, v_lead, u, a_lead, grade: Callable[[FloatOrArray], FloatOrArray]):
         """Time derivatives of ``(D, v, s, v_lead)`` (scalar or batch)."""
         del D  # the gap does not enter its own dynamics
         return v_lead - v, self.acceleration(v, s, u, grade), v, a_lead
 
     def step(
         self,
-        D: ArrayLike,
-        v: ArrayLike,
-        s: ArrayLike,
-        v_lead: ArrayLike,
-        u: ArrayLike,
+        D: FloatOrArray,
+        v: FloatOrArray,
+        s: FloatOrArray,
+        v_lead: FloatOrArray,
+        u: FloatOrArray,
         dt: float,
-        grade: Callable[[ArrayLike], ArrayLike],
+        grade: Callable[[FloatOrArray], FloatOrArray],
         substeps: int = 1,
-        a_lead: ArrayLike = 0.0,
+        a_lead: FloatOrArray = 0.0,
     ):
         """Integrate the true plant over ``dt`` [s] with RK4 (:func:`rk4_step`), ``u`` and ``a_lead`` held.
 

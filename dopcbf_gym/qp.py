@@ -19,7 +19,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from dopcbf_gym import _validate as V
-from dopcbf_gym._jit import jitable, maximum, minimum, where
+from dopcbf_gym._jit import FloatOrArray, jitable, maximum, minimum, where
 
 OSQP_RHO0 = 0.1  # initial ADMM step size; restored at every reset so episodes are reproducible
 
@@ -55,7 +55,9 @@ class QPResult(NamedTuple):
 
 
 @jitable
-def project_1d(u_ref, a, b, u_min: float, u_max: float):
+def project_1d(
+    u_ref: FloatOrArray, a: FloatOrArray, b: FloatOrArray, u_min: float, u_max: float
+) -> tuple[FloatOrArray, bool | np.ndarray]:
     """Closed-form solution of the one-input QP with one row ``a u >= b``.
 
     Returns ``(u, feasible)``; for infeasible rows ``u = u_min``. Floats or arrays.
@@ -73,7 +75,7 @@ FEASIBILITY_TOL = 1e-9
 
 
 @jitable
-def _meets(A, B, nrow, W, u0, u1):
+def _meets(A: np.ndarray, B: np.ndarray, nrow: int, W: np.ndarray, u0: float, u1: float) -> bool:
     """Does ``(u0, u1)`` meet every row ``A[k] u >= B[k]`` and the box ``W[1] <= u <= W[2]`` (with slack)?"""
     for k in range(nrow):
         lhs = A[k, 0] * u0 + A[k, 1] * u1
@@ -87,7 +89,7 @@ def _meets(A, B, nrow, W, u0, u1):
 
 
 @jitable
-def _constraint(A, B, nrow, W, c):
+def _constraint(A: np.ndarray, B: np.ndarray, nrow: int, W: np.ndarray, c: int) -> tuple[float, float, float]:
     """Constraint ``c`` of the projection as ``(a0, a1, b)`` with ``a u >= b``: the rows, then the box."""
     if c < nrow:
         return A[c, 0], A[c, 1], B[c]
@@ -98,7 +100,7 @@ def _constraint(A, B, nrow, W, c):
 
 
 @jitable
-def project_rows(A, B, nrow, W):
+def project_rows(A: np.ndarray, B: np.ndarray, nrow: int, W: np.ndarray) -> bool:
     """The exact projection of ``W[0]`` onto ``{u : A[k] u >= B[k], k < nrow} ∩ [W[1], W[2]]`` for two inputs.
 
     The projection lies in the relative interior of a face of the feasible polygon, whose affine hull is
@@ -141,7 +143,7 @@ def project_rows(A, B, nrow, W):
 
 
 @jitable
-def least_violation(A, B, nrow, W):
+def least_violation(A: np.ndarray, B: np.ndarray, nrow: int, W: np.ndarray) -> None:
     """Where no input meets every row: the input in the box ``[W[1], W[2]]`` that minimises the sum of the
     squared violations ``max(0, B[k] - A[k] u)^2`` (accelerated projected gradient, FISTA, from ``W[0]``
     clipped: 500 iterations, step ``1 / L`` with ``L = 2 sum |A[k]|^2``), written to ``W[3]``. Any number
@@ -225,7 +227,7 @@ class OSQPProjector:
         """Forget the warm start and the adapted step size, so an episode is reproducible."""
         reset_osqp(self._solver, self.m, self.k + self.m)
 
-    def solve(self, u_ref, A, b) -> QPResult:
+    def solve(self, u_ref: FloatOrArray, A: FloatOrArray, b: FloatOrArray) -> QPResult:
         """Project ``u_ref`` (m,) onto ``{A u >= b} ∩ box``; ``A`` is (k, m) or (m,) for k=1."""
         t0 = time.perf_counter()
         if self._scalar and isinstance(A, float) and isinstance(b, float) and isinstance(u_ref, float):
@@ -237,10 +239,10 @@ class OSQPProjector:
         scale = np.where(norms > 0.0, norms, 1.0)
         A_n, b_n = A / scale[:, None], b / scale
         # CSC values of [A; I]: per column j, the k barrier entries A[:, j], then the 1
-        Ax = np.empty((self.m, self.k + 1))
-        Ax[:, : self.k] = A_n.T
-        Ax[:, self.k] = 1.0
-        Ax = Ax.reshape(-1)
+        cols = np.empty((self.m, self.k + 1))
+        cols[:, : self.k] = A_n.T
+        cols[:, self.k] = 1.0
+        Ax = cols.reshape(-1)
         l = self._l
         l[: self.k] = b_n
         q = -np.atleast_1d(np.asarray(u_ref, dtype=float))

@@ -20,7 +20,7 @@ from numba import types
 from numba.extending import overload
 
 from dopcbf_gym import _validate as V
-from dopcbf_gym._jit import compiled, jitable
+from dopcbf_gym._jit import FloatOrArray, compiled, jitable
 
 _SMOOTHSTEP_MAX_SLOPE = 1.5  # max of d/dtau (3 tau^2 - 2 tau^3) on [0, 1]
 
@@ -87,7 +87,7 @@ class RoadProfile(ABC):
     """A grade profile ``theta(s)``; subclasses implement :meth:`grade`."""
 
     @abstractmethod
-    def grade(self, s: float | np.ndarray) -> float | np.ndarray:
+    def grade(self, s: FloatOrArray) -> FloatOrArray:
         """Road grade [rad] at position ``s`` [m]."""
 
     @property
@@ -121,7 +121,7 @@ class RoadProfile(ABC):
         z = np.concatenate([[0.0], np.cumsum(0.5 * (dz[1:] + dz[:-1]) * np.diff(grid))])
         return np.interp(s, grid, z) - np.interp(s0, grid, z)
 
-    def __call__(self, s: float | np.ndarray) -> float | np.ndarray:
+    def __call__(self, s: FloatOrArray) -> FloatOrArray:
         return self.grade(s)
 
 
@@ -133,7 +133,7 @@ class ConstantGrade(RoadProfile):
         if abs(self.theta) >= math.pi / 2:
             raise ValueError(f"theta must be in (-pi/2, pi/2) rad, got {theta!r}")
 
-    def grade(self, s):
+    def grade(self, s: FloatOrArray) -> FloatOrArray:
         if isinstance(s, np.ndarray):
             return np.full(s.shape, self.theta)
         return self.theta
@@ -170,8 +170,8 @@ class KnotRoad(RoadProfile):
 
     def __init__(
         self,
-        s: Sequence[float],
-        theta: Sequence[float],
+        s: Sequence[float] | np.ndarray,
+        theta: Sequence[float] | np.ndarray,
         interpolation: str = "smooth",
         name: str = "table",
         sections: Mapping[str, tuple[float, float]] | None = None,
@@ -209,7 +209,9 @@ class KnotRoad(RoadProfile):
             self._rate = 0.0
 
     @classmethod
-    def from_elevation(cls, s: Sequence[float], elevation: Sequence[float], interpolation: str = "smooth") -> KnotRoad:
+    def from_elevation(
+        cls, s: Sequence[float] | np.ndarray, elevation: Sequence[float] | np.ndarray, interpolation: str = "smooth"
+    ) -> KnotRoad:
         """Road from ``(s, elevation)`` points [m, m]: grade ``arctan(dz/ds)`` at the knots."""
         s_arr = np.asarray(s, dtype=float)
         z = np.asarray(elevation, dtype=float)
@@ -220,7 +222,7 @@ class KnotRoad(RoadProfile):
         theta = np.arctan(np.gradient(z, s_arr))
         return cls(s_arr, theta, interpolation=interpolation, name="elevation-table")
 
-    def grade(self, s):
+    def grade(self, s: FloatOrArray) -> FloatOrArray:
         if isinstance(s, np.ndarray):
             out = np.empty(s.shape)
             knot_grade_many(self.s_knots, self.theta_knots, self._smooth, s.reshape(-1), out.reshape(-1))
@@ -358,7 +360,9 @@ class RoadBatch:
     """
 
     def __init__(self, roads: Sequence[RoadProfile]) -> None:
-        roads = list(roads)
+        self._set(list(roads))
+
+    def _set(self, roads: list[RoadProfile]) -> None:
         if not roads:
             raise ValueError("RoadBatch needs at least one road")
         for i, r in enumerate(roads):
@@ -423,4 +427,4 @@ class RoadBatch:
                 self.knot_theta[lo : lo + len(sk)] = tk
                 self.knot_smooth[i] = smooth
                 return
-        self.__init__(self.roads)
+        self._set(self.roads)

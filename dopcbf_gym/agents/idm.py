@@ -61,8 +61,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from dopcbf_gym import _validate as V
+from dopcbf_gym._jit import FloatOrArray
 from dopcbf_gym.interface import piecewise_accel_to_action
-from dopcbf_gym.model import ACCModel, ArrayLike, VehicleParams
+from dopcbf_gym.model import ACCModel, VehicleParams
 
 GAP_FLOOR = 0.01
 """Smallest gap [m] the IDM divides by (highway-env's ``utils.not_zero`` epsilon)."""
@@ -115,7 +116,7 @@ def _desired_speed(params: IDMParams, v0: float | None) -> float:
     return V.positive("v0", v0)
 
 
-def idm_desired_gap(v: ArrayLike, dv_lead: ArrayLike, params: IDMParams = HIGHWAY_ENV_IDM) -> ArrayLike:
+def idm_desired_gap(v: FloatOrArray, dv_lead: FloatOrArray, params: IDMParams = HIGHWAY_ENV_IDM) -> FloatOrArray:
     """The desired gap ``s* = s0 + max(0, v T - v dv_lead / (2 sqrt(a_max b)))`` [m].
 
     ``v`` [m/s] is the ego speed (read as ``max(v, 0)``), ``dv_lead = v_lead - v`` [m/s] (the
@@ -131,12 +132,12 @@ def idm_desired_gap(v: ArrayLike, dv_lead: ArrayLike, params: IDMParams = HIGHWA
 
 
 def idm_acceleration(
-    gap: ArrayLike,
-    v: ArrayLike,
-    dv_lead: ArrayLike,
+    gap: FloatOrArray,
+    v: FloatOrArray,
+    dv_lead: FloatOrArray,
     params: IDMParams = HIGHWAY_ENV_IDM,
     v0: float | None = None,
-) -> ArrayLike:
+) -> FloatOrArray:
     """The IDM acceleration [m/s^2], unsaturated (floats or broadcastable numpy arrays).
 
     ``gap`` [m] bumper to bumper (``inf``: no leader; ``<= GAP_FLOOR`` is read as
@@ -159,7 +160,7 @@ def idm_acceleration(
     return p.a_max * (1.0 - (speed / v0) ** p.delta - (s_star / s) ** 2)
 
 
-def idm_equilibrium_gap(v: ArrayLike, params: IDMParams = HIGHWAY_ENV_IDM, v0: float | None = None) -> ArrayLike:
+def idm_equilibrium_gap(v: FloatOrArray, params: IDMParams = HIGHWAY_ENV_IDM, v0: float | None = None) -> FloatOrArray:
     """The IDM's steady gap [m] behind a leader at constant speed ``v`` [m/s], ``0 <= v < v0``.
 
     ``s_e = (s0 + v T) / sqrt(1 - (v / v0)^delta)`` (``inf`` at ``v >= v0``: no steady following).
@@ -206,7 +207,7 @@ class IDMPolicy:
             vehicle = vehicle.params
         if not isinstance(vehicle, VehicleParams):
             raise TypeError(f"vehicle must be a VehicleParams or an ACCModel, got {type(vehicle).__name__}")
-        self.u_min, self.u_max = float(vehicle.u_min), float(vehicle.u_max)
+        self.u_min, self.u_max = vehicle.accel_bounds
         if self.params.v0 is not None:
             self.v0 = self.params.v0
         else:
@@ -231,7 +232,7 @@ class IDMPolicy:
     def reset(self) -> None:
         """Nothing to reset: the IDM has no memory."""
 
-    def accel(self, D: ArrayLike, v: ArrayLike, v_lead: ArrayLike) -> ArrayLike:
+    def accel(self, D: FloatOrArray, v: FloatOrArray, v_lead: FloatOrArray) -> FloatOrArray:
         """The commanded acceleration [m/s^2]: the IDM's, clipped to ``[u_min, u_max]`` (scalar or batch)."""
         a = idm_acceleration(D, v, v_lead - v, self.params, self.v0)
         if isinstance(a, np.ndarray):

@@ -48,12 +48,13 @@ import numpy as np
 import scipy.sparse as sp
 
 from dopcbf_gym import _validate as V
+from dopcbf_gym._jit import FloatOrArray
 from dopcbf_gym.clf import clf_minimiser, clf_row
 from dopcbf_gym.filter import SOLVERS as NOMINAL_SOLVERS  # noqa: E402 (the one list)
 from dopcbf_gym.filter import Filter, FilterConfig
 from dopcbf_gym.interface import piecewise_accel_to_action
 from dopcbf_gym.layers import LAYERS
-from dopcbf_gym.model import ACCModel, ArrayLike
+from dopcbf_gym.model import ACCModel
 from dopcbf_gym.qp import make_osqp, project_1d, reset_osqp
 from dopcbf_gym.systems.acc import ACCSystem, CBFGains
 
@@ -71,12 +72,12 @@ class CLFParams:
             object.__setattr__(self, name, V.positive(name, getattr(self, name)))
 
 
-def clf_terms(v: ArrayLike, d_hat: ArrayLike, model: ACCModel, clf: CLFParams):
+def clf_terms(v: FloatOrArray, d_hat: FloatOrArray, model: ACCModel, clf: CLFParams):
     """:func:`clf_row` with the model's drag and the CLF's parameters."""
     return clf_row(v, d_hat, model.drag_per_mass, clf.v_ref, clf.gamma)
 
 
-def clf_unconstrained(v: ArrayLike, d_hat: ArrayLike, model: ACCModel, clf: CLFParams) -> ArrayLike:
+def clf_unconstrained(v: FloatOrArray, d_hat: FloatOrArray, model: ACCModel, clf: CLFParams) -> FloatOrArray:
     """:func:`clf_minimiser` with the model's drag and the CLF's parameters (scalar or batch)."""
     return clf_minimiser(v, d_hat, model.drag_per_mass, clf.v_ref, clf.gamma, clf.p)
 
@@ -203,7 +204,7 @@ class NominalController:
         self.d_hat_source = d_hat_source
         self.state_source = state_source
         p = self.model.params
-        self.u_min, self.u_max = float(p.u_min), float(p.u_max)
+        self.u_min, self.u_max = p.accel_bounds
         self._qp = CLFCBFQP(self.clf, self.u_min, self.u_max) if self.solver == "osqp" else None
         self._fresh = True
         self._u_last = 0.0
@@ -301,7 +302,7 @@ class BatchedNominalPolicy:
         self.model = ACCModel() if model is None else model
         self.clf = V.from_mapping(CLFParams, clf, "clf")
         p = self.model.params
-        self.u_min, self.u_max = float(p.u_min), float(p.u_max)
+        self.u_min, self.u_max = p.accel_bounds
 
     def reset(self) -> None:
         """Stateless: the estimate lives in the engine."""
@@ -311,7 +312,7 @@ class BatchedNominalPolicy:
         if d_hat is None:
             raise ValueError("BatchedNominalPolicy needs an engine that runs the observer (layer 'none' or a filter)")
         u = np.clip(clf_unconstrained(engine.v, d_hat, self.model, self.clf), self.u_min, self.u_max)
-        return piecewise_accel_to_action(u, self.u_min, self.u_max)[:, None]
+        return np.asarray(piecewise_accel_to_action(u, self.u_min, self.u_max))[:, None]  # an array for array u
 
 
 def _vehicle(values) -> Any:

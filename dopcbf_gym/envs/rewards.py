@@ -43,6 +43,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from dopcbf_gym import _validate as V
+from dopcbf_gym._jit import FloatOrArray
 from dopcbf_gym.task import RewardTerms, headway_term, reward_value, reward_weights
 
 #: Zhu et al. (2020)'s lognormal spread of the time headway
@@ -98,20 +99,34 @@ class RewardConfig:
         """The paper task's reward: speed tracking, ``0.1 (j/10)^2`` jerk penalty, collision 200, no bonus."""
         return cls(headway_mode_s=None, jerk=0.1, jerk_scale=10.0, collision=200.0, alive=0.0)
 
-    def resolve(self, u_min: float, u_max: float, dt: float) -> RewardConfig:
-        """A copy with ``jerk_scale`` and ``alive`` made explicit for an input range and control period."""
+    def _resolved(self, u_min: float, u_max: float, dt: float) -> tuple[float, float]:
+        """``(jerk_scale, alive)`` with their defaults filled in for an input range and control period."""
         scale = (u_max - u_min) / dt if self.jerk_scale is None else self.jerk_scale
         alive = self.jerk if self.alive is None else self.alive
-        return replace(self, jerk_scale=float(scale), alive=float(alive))
+        return float(scale), float(alive)
+
+    def resolve(self, u_min: float, u_max: float, dt: float) -> RewardConfig:
+        """A copy with ``jerk_scale`` and ``alive`` made explicit for an input range and control period."""
+        scale, alive = self._resolved(u_min, u_max, dt)
+        return replace(self, jerk_scale=scale, alive=alive)
 
     def min_step_reward(self, u_min: float, u_max: float, dt: float) -> float:
         """The smallest reward a step without a collision can give, over all states and actions."""
-        r = self.resolve(u_min, u_max, dt)
+        scale, alive = self._resolved(u_min, u_max, dt)
         j_max = (u_max - u_min) / dt
-        return float(r.alive - r.jerk * (j_max / r.jerk_scale) ** 2)
+        return float(alive - self.jerk * (j_max / scale) ** 2)
 
 
-def reward_terms(D, v, u, u_prev, dt: float, collided, v_ref: float, w: RewardConfig) -> RewardTerms:
+def reward_terms(
+    D: FloatOrArray,
+    v: FloatOrArray,
+    u: FloatOrArray,
+    u_prev: FloatOrArray,
+    dt: float,
+    collided: bool | FloatOrArray,
+    v_ref: float,
+    w: RewardConfig,
+) -> RewardTerms:
     """The reward and its parts for floats or arrays; ``w`` must be resolved (:meth:`RewardConfig.resolve`)."""
     arrays = any(isinstance(x, np.ndarray) for x in (D, v, u))
     if arrays:

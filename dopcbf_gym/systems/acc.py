@@ -30,7 +30,7 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass, replace
-from typing import Any, cast
+from typing import Any
 
 from dopcbf_gym import _validate as V
 from dopcbf_gym.model import ACCModel, VehicleParams
@@ -64,7 +64,7 @@ class ACCSystem(DisturbedSystem):
         p = params.params if isinstance(params, ACCModel) else params
         if not isinstance(p, VehicleParams):
             raise TypeError(f"need VehicleParams or an ACCModel, got {type(params).__name__}")
-        u_min, u_max = cast(float, p.u_min), cast(float, p.u_max)  # resolved by VehicleParams
+        u_min, u_max = p.accel_bounds
         return cls(T=p.reaction_time, mu_g=p.mu * p.g, drag=p.drag / p.mass, u_min=u_min, u_max=u_max,
                    d_max=p.g * math.sin(p.theta_max), g=p.g, theta_max=p.theta_max)  # fmt: skip
 
