@@ -101,10 +101,11 @@ def rollout(
         policy.reset()
     base = env.unwrapped
     dt = float(base.control_period)
-    v_ref = getattr(base, "v_ref", None)  # an env may expose it directly (its config may be a dict)
-    if v_ref is None:
-        v_ref = getattr(getattr(base, "config", None), "v_ref", math.nan)
-    v_ref = float(v_ref)
+    exposed = getattr(base, "v_ref", None)  # an env may expose it directly (its config may be a dict)
+    if exposed is None:
+        v_ref = float(getattr(getattr(base, "config", None), "v_ref", math.nan))
+    else:
+        v_ref = float(exposed)
     extra_keys = tuple(extra_keys)
     clash = set(extra_keys) & set(FIELDS)
     if clash:

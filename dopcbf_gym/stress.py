@@ -243,13 +243,15 @@ def run_job(cfg: StressConfig, setting: str, leader: str, mismatch: str, job_ind
             declared_roads=declared,
         )  # fmt: skip
     v_lead0 = np.array([p.speed0 for p in plans])
+    if eng.filter is None:  # cannot happen: the engine was given a safety config
+        raise RuntimeError("the stress engine has no filter")
     D0, v0 = initial_states(rng, v_lead0, eng.plant, eng.filter.gains.sigma)
     eng.set_rows(np.arange(n), D0, v0, v_lead0, roads, plans)
     per_agent = E * len(cfg.families)
     agents = [StressAgent(ag, per_agent, config.dt, rng) for ag in cfg.agents]
     steps = int(round(cfg.horizon_s / config.dt))
     alive = np.ones(n, dtype=bool)
-    min_h = true_barrier(eng.D, eng.v, eng.roads.grade(eng.s), eng.plant)
+    min_h = np.asarray(true_barrier(eng.D, eng.v, eng.roads.grade(eng.s), eng.plant))  # arrays in, an array out
     first_violation = np.full(n, -1)
     first_flag = np.where(eng.hold, -1, 0)  # -1: never flagged; step index (0 = at the start)
     flagged_steps = np.zeros(n)

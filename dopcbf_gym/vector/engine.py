@@ -89,7 +89,13 @@ class RowRoads:
         s = np.asarray(s, dtype=float)
         if s.shape != (len(self.roads),):
             raise ValueError(f"positions must have shape ({len(self.roads)},), got {s.shape}")
-        return np.array([float(r.grade(float(x))) for r, x in zip(self.roads, s, strict=True)])
+        return np.array([float(self._road(i).grade(float(x))) for i, x in enumerate(s)])
+
+    def _road(self, i: int) -> RoadProfile:
+        road = self.roads[i]
+        if road is None:
+            raise ValueError(f"row {i} has no road yet (BatchedACC.set_rows gives it one)")
+        return road
 
 
 class BatchedACC:
@@ -126,7 +132,7 @@ class BatchedACC:
         self.config = V.from_mapping(GradedACCConfig, config, "GradedACCConfig")
         cfg = self.config
         self.plant = ACCModel(cfg.params)
-        self._u_min, self._u_max = float(cfg.params.u_min), float(cfg.params.u_max)
+        self._u_min, self._u_max = cfg.params.accel_bounds
         self.reward_config = cfg.reward.resolve(self._u_min, self._u_max, cfg.dt)
         self.safety = filter_config(safety, filter_overrides)
         self.layer = None if self.safety is None else self.safety.layer
@@ -148,7 +154,7 @@ class BatchedACC:
         #: the leader kinds seen, in the order of their codes (``C[LEADER]``)
         self.leader_kinds: list[str] = []
         self._osqp: Any = None
-        if flt is not None and self.safety.solver == "osqp":
+        if flt is not None and self.safety is not None and self.safety.solver == "osqp":
             self._osqp = flt.new_rows(self.n)
         self._started = False
 
@@ -177,6 +183,8 @@ class BatchedACC:
 
     @property
     def theta_hat(self) -> np.ndarray:
+        if self.filter is None:
+            raise AttributeError("theta_hat: no observer runs without a filter (safety=None)")
         v = self.filter.setup.values
         return np.asarray(theta_from_disturbance(self._field("d_hat"), v["g"], v["theta_max"]))
 

@@ -78,13 +78,12 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.layer = self.config.layer
         self._needs_reset = True
         self._ended: str | None = None  # how the last episode ended ("terminated" / "truncated"), None before one
-        space = self.action_space
-        self._bounds = (space.low, space.high) if isinstance(space, gym.spaces.Box) else None
-        self._base = env.unwrapped  # where the env's frame reads the filter's last decision
+        box = self.action_space if isinstance(self.action_space, gym.spaces.Box) else None
+        self._bounds = (box.low, box.high) if box is not None else None
+        # where the env's frame reads the filter's last decision: an attribute gym.Env does not declare
+        self._base: Any = env.unwrapped
         #: a one-dimensional Box: its bounds as floats (the pass-through action is clipped without numpy)
-        self._bounds1 = (
-            (float(space.low[0]), float(space.high[0])) if self._bounds is not None and space.shape == (1,) else None
-        )
+        self._bounds1 = (float(box.low[0]), float(box.high[0])) if box is not None and box.shape == (1,) else None
 
     # --- what studies read --------------------------------------------------------------------------
     @property
