@@ -3,8 +3,8 @@
 ``import dopcbf_gym`` registers the environments:
 
 - ``dopcbf_gym/GradedACC-v0``: adaptive cruise control on a graded road (no filter), the
-  ``"acc"`` task (random leaders, time-headway reward);
-- ``dopcbf_gym/GradedACCPaper-v0``: the paper's task (constant 20 m/s leader, speed tracking);
+  ``"acc"`` env preset (random leaders, time-headway reward);
+- ``dopcbf_gym/GradedACCPaper-v0``: the ``"paper"`` env preset (constant 20 m/s leader, speed tracking);
 - ``dopcbf_gym/GradedACCShielded-v0``: the same, wrapped in the safety filter
   (``gym.make(..., layer="dopcbf")``; other keyword arguments go to the env);
 - ``dopcbf_gym/HighwayGraded-v0``: highway-env traffic with a graded road.
@@ -46,7 +46,7 @@ def _register() -> None:
             entry_point="dopcbf_gym.envs.graded_acc:GradedACCEnv",
             vector_entry_point="dopcbf_gym.vector.vector_env:GradedACCVectorEnv",
             max_episode_steps=MAX_EPISODE_STEPS,
-            kwargs={"task": "paper"},
+            kwargs={"env_preset": "paper"},
         )
     if "dopcbf_gym/GradedACCShielded-v0" not in registry:
         register(

@@ -91,7 +91,7 @@ def evaluate_batched(
     """One episode per seed (``reset(seed=seed)``, as the scalar env) -> one summary each.
 
     ``layer``: the deployed safety layer (:data:`~dopcbf_gym.layers.LAYERS`); ``env_kwargs``: the env's
-    config keys (``task``, ``leader``, ``road``, ...); ``gains``: :class:`~dopcbf_gym.barriers.CBFGains`
+    config keys (``env_preset``, ``leader``, ``road``, ...); ``gains``: :class:`~dopcbf_gym.barriers.CBFGains`
     or dict; ``options``: reset options for every row (e.g. ``{"road": "three_section"}``);
     ``max_steps``: the time limit (1000 = 100 s, as registered). Returns summaries in seed
     order, each with its ``episode_seed`` and the episode's ``leader`` kind.

@@ -54,7 +54,7 @@ def record_comparison(
     """One episode of ``policy`` per layer of ``layers`` on the road and leader of ``reset(seed=seed)``, as a video.
 
     ``policy``: ``obs (N, 5) -> action (N, 1)`` (e.g. :func:`dopcbf_gym.agents.rl.load_policy`);
-    ``env_kwargs``: the env's keys (``leader``, ``task``, ...); ``gains``: the filter's; ``seconds``: how much
+    ``env_kwargs``: the env's keys (``leader``, ``env_preset``, ...); ``gains``: the filter's; ``seconds``: how much
     of the episode (at most the episode's 100 s); ``title``: the agent's name, in every caption.
     """
     from dopcbf_gym.agents.envs_factory import MAX_EPISODE_STEPS, make_env

@@ -294,7 +294,7 @@ def test_a_filter_key_given_to_the_plain_env_points_to_the_shielded_id_and_every
     msg = str(exc.value)
     assert msg.startswith("unknown GradedACCEnv key(s) 'layer'; 'layer' configures the safety filter")
     assert 'gym.make("dopcbf_gym/GradedACCShielded-v0", layer=...)' in msg and str(list(FilterConfig.keys())) in msg
-    for key in ("task", "max_episode_steps", "render_mode", "road", "leader", "config", "v_ref"):
+    for key in ("env_preset", "max_episode_steps", "render_mode", "road", "leader", "config", "v_ref"):
         assert f"'{key}'" in msg.split("valid keys are", 1)[1], key
     with pytest.raises(ValueError, match=r"'raod' \(did you mean 'road'\?\)"):
         GradedACCEnv(raod="flat")
@@ -302,8 +302,10 @@ def test_a_filter_key_given_to_the_plain_env_points_to_the_shielded_id_and_every
         gym.make("dopcbf_gym/GradedACCShielded-v0", layr="docbf")
     with pytest.raises(ValueError, match='gym.make\\("dopcbf_gym/QuadrotorWindShielded-v0", gains=...\\)'):
         gym.make("dopcbf_gym/QuadrotorWind-v0", gains="paper")
-    # what the message recommends works, with env keys, task and gym.make's own beside the filter's
-    env = gym.make("dopcbf_gym/GradedACCShielded-v0", layer="docbf", road="flat", task="paper", max_episode_steps=5)
+    # what the message recommends works, with env keys, env_preset and gym.make's own beside the filter's
+    env = gym.make(
+        "dopcbf_gym/GradedACCShielded-v0", layer="docbf", road="flat", env_preset="paper", max_episode_steps=5
+    )
     assert env.unwrapped.filter.layer == "docbf" and env.spec.max_episode_steps == 5
 
 

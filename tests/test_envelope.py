@@ -163,7 +163,7 @@ def test_the_online_monitor_flags_a_grade_step_within_one_period_and_clears_afte
 # --- the batched engine: the same monitor and fallback as the wrapper ----------------------
 def test_batched_engine_matches_the_wrapper_with_a_fallback_on_a_road_outside_the_envelope():
     road = _step_road()
-    cfg = GradedACCConfig.for_task("acc", leader="constant", road=road)
+    cfg = GradedACCConfig.for_preset("acc", leader="constant", road=road)
     f = SafetyFilter(_Undeclared(config=cfg), solver="closed_form", fallback="robust")  # online flags only
     f.reset(seed=0, options={"initial_speed": 20.0, "leader_speed": 20.0, "initial_gap": 150.0})
     eng = BatchedACC(1, cfg, layer="dopcbf", fallback="robust", declared_roads=False)

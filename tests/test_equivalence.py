@@ -108,7 +108,7 @@ def _agents(n_per: int, dt: float, seed: int):
 
 
 def _random_roads_problem(n_roads: int, seed: int = 0):
-    cfg = GradedACCConfig.for_task("acc")  # the mixed leader: constant, braking events, HWFET
+    cfg = GradedACCConfig.for_preset("acc")  # the mixed leader: constant, braking events, HWFET
     rng = np.random.default_rng(seed)
     roads = [random_road(np.random.default_rng([seed, j])) for j in range(n_roads)] * len(AGENTS)
     plans = [draw_plan(cfg.leader, rng) for _ in roads]
@@ -133,7 +133,7 @@ def test_derived_acc_filter_equals_the_hand_written_one_on_the_stress_roads_with
     env = DesignEnvelope()
     nominal = VehicleParams()
     heavy = replace(nominal, mass=nominal.mass * 1.1, drag=nominal.drag * 0.8)
-    cfg = GradedACCConfig.for_task("acc", params=nominal, leader=_leader_config(leader))
+    cfg = GradedACCConfig.for_preset("acc", params=nominal, leader=_leader_config(leader))
     rng = np.random.default_rng(5)
     per = 40
     families = ("ramp", "crest", "ramp_steep", "step")

@@ -87,7 +87,7 @@ def _steady_error(q, clf=CLF):
 
 @pytest.mark.parametrize("theta", [0.0, 0.15])
 def test_tracks_v_ref_on_flat_road_and_climbs(theta):
-    env = GradedACCEnv(task="paper", dt=0.1, road={"kind": "constant", "theta": theta}, initial_gap=1e5)
+    env = GradedACCEnv(env_preset="paper", dt=0.1, road={"kind": "constant", "theta": theta}, initial_gap=1e5)
     ctl = NominalController(env.model, CLF, layer="dopcbf", dt=0.1, solver="osqp")
     tr = rollout(env, ctl, seed=0, max_steps=600)
     v_end = tr["v"][-200:]
@@ -101,7 +101,7 @@ def test_tracks_v_ref_on_flat_road_and_climbs(theta):
 def test_observer_lets_the_clf_climb_better_than_without():
     errs = {}
     for use in (True, False):
-        env = GradedACCEnv(task="paper", dt=0.1, road={"kind": "constant", "theta": 0.15}, initial_gap=1e5)
+        env = GradedACCEnv(env_preset="paper", dt=0.1, road={"kind": "constant", "theta": 0.15}, initial_gap=1e5)
         ctl = NominalController(env.model, CLF, layer="none", dt=0.1, solver="closed_form", use_observer=use)
         tr = rollout(env, ctl, seed=0, max_steps=400)
         errs[use] = abs(tr["v"][-1] - CLF.v_ref)
@@ -112,7 +112,7 @@ def test_observer_lets_the_clf_climb_better_than_without():
 def test_joint_qp_equals_clf_only_nominal_behind_the_filter(layer):
     cfg = ExperimentConfig(layer=layer, horizon_s=40.0, solver="osqp")
     ref = run_experiment(cfg)
-    env = GradedACCEnv(task="paper", dt=cfg.dt, substeps=cfg.substeps, road="three_section")
+    env = GradedACCEnv(env_preset="paper", dt=cfg.dt, substeps=cfg.substeps, road="three_section")
     ctl = NominalController(env.model, cfg.clf, layer=layer, gains=ref.gains, dt=cfg.dt, solver="osqp",
                             state_source=lambda: tuple(env.safety_state()))  # fmt: skip
     tr = rollout(env, ctl, seed=0, max_steps=cfg.steps)
@@ -121,7 +121,7 @@ def test_joint_qp_equals_clf_only_nominal_behind_the_filter(layer):
 
 
 def test_policy_from_observation_resets_its_observer_each_episode():
-    env = GradedACCEnv(task="paper", dt=0.1, road={"kind": "constant", "theta": 0.1}, initial_gap=1e5)
+    env = GradedACCEnv(env_preset="paper", dt=0.1, road={"kind": "constant", "theta": 0.1}, initial_gap=1e5)
     ctl = NominalController(env.model, CLF, layer="none", dt=0.1, solver="closed_form")
     a = rollout(env, ctl, seed=0, max_steps=50)
     b = rollout(env, ctl, seed=0, max_steps=50)

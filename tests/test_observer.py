@@ -35,7 +35,7 @@ class _Observer:
 
 
 def test_constant_grade_error_decays_at_rate_l():
-    env = SafetyFilter(GradedACCEnv(task="paper", road={"kind": "constant", "theta": 0.08}), layer="none")
+    env = SafetyFilter(GradedACCEnv(env_preset="paper", road={"kind": "constant", "theta": 0.08}), layer="none")
     env.reset(seed=0)
     d_true = -9.81 * math.sin(0.08)
     e0 = d_true - 0.0
@@ -69,7 +69,7 @@ def test_exact_discretisation_decays_as_exp_minus_l_t():
 
 
 def test_varying_grade_error_stays_within_bounds():
-    env = GradedACCEnv(task="paper", road="random")
+    env = GradedACCEnv(env_preset="paper", road="random")
     for seed in range(5):
         env.reset(seed=seed)
         omega = env.road.disturbance_rate_bound(v_max=40.0)

@@ -31,8 +31,8 @@ UNIFORM = staticmethod(lambda rng: rng.uniform(-1, 1, 1).astype(np.float32))
 
 @pytest.mark.parametrize("policy", [FULL_THROTTLE, UNIFORM], ids=["full-throttle", "uniform-random"])
 def test_dopcbf_keeps_true_barrier_on_200_random_roads(policy):
-    env = SafetyFilter(GradedACCEnv(task="paper", road="random"), layer="dopcbf", solver="closed_form")
-    raw = GradedACCEnv(task="paper", road="random")
+    env = SafetyFilter(GradedACCEnv(env_preset="paper", road="random"), layer="dopcbf", solver="closed_form")
+    raw = GradedACCEnv(env_preset="paper", road="random")
     unsafe_unfiltered = []
     for seed in range(N_ROADS):
         env.reset(seed=seed)
@@ -63,14 +63,14 @@ def test_dopcbf_keeps_true_barrier_on_200_random_roads(policy):
 @pytest.mark.parametrize("layer", ["dopcbf", "docbf", "robust"])
 @pytest.mark.parametrize("solver", ["osqp", "closed_form"])
 def test_observer_layers_safe_on_three_section_road(layer, solver):
-    env = SafetyFilter(GradedACCEnv(task="paper", road="three_section"), layer=layer, solver=solver)
+    env = SafetyFilter(GradedACCEnv(env_preset="paper", road="three_section"), layer=layer, solver=solver)
     for policy in (FULL_THROTTLE, UNIFORM):
         h, _, _, col = _run(env, policy.__func__, 0)
         assert not col and h.min() >= 0.0
 
 
 def test_regular_cbf_fails_on_the_decline():
-    env = SafetyFilter(GradedACCEnv(task="paper", road="three_section"), layer="cbf")
+    env = SafetyFilter(GradedACCEnv(env_preset="paper", road="three_section"), layer="cbf")
     h, _, t, _ = _run(env, FULL_THROTTLE.__func__, 0)
     assert h.min() < 0.0
     k = int(np.argmax(h < 0))
@@ -83,7 +83,7 @@ def test_regular_cbf_fails_on_the_decline():
 
 
 def test_unfiltered_full_throttle_collides():
-    env = SafetyFilter(GradedACCEnv(task="paper", road="three_section"), layer="none")
+    env = SafetyFilter(GradedACCEnv(env_preset="paper", road="three_section"), layer="none")
     h, _, _, col = _run(env, FULL_THROTTLE.__func__, 0)
     assert col and h.min() < 0
 
@@ -91,7 +91,7 @@ def test_unfiltered_full_throttle_collides():
 def test_robust_safe_set_of_the_theorem_is_forward_invariant():
     """h_dhat - sigma V_e >= 0 along trajectories when omega bounds the true |d_dot|."""
     for seed in range(20):
-        env = GradedACCEnv(task="paper", road="random")
+        env = GradedACCEnv(env_preset="paper", road="random")
         env.reset(seed=seed)
         omega = env.road.disturbance_rate_bound(v_max=40.0)
         gains = CBFGains(omega=omega)

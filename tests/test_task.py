@@ -1,4 +1,4 @@
-"""The ACC task: leaders (constant, braking, trace, HWFET, mixed), the reward, named tasks, safe starts."""
+"""The ACC task: leaders (constant, braking, trace, HWFET, mixed), the reward, named env presets, safe starts."""
 
 from __future__ import annotations
 
@@ -163,8 +163,8 @@ def test_safety_is_not_in_the_reward():
     assert r == pytest.approx(t["efficiency"] + t["jerk"] + t["collision"] + t["alive"])  # ... and no term says so
 
 
-def test_paper_task_is_the_papers_experiment():
-    cfg = GradedACCConfig.for_task("paper")
+def test_paper_preset_is_the_papers_experiment():
+    cfg = GradedACCConfig.for_preset("paper")
     assert cfg.leader.kind == "constant" and cfg.leader.speed == 20.0
     assert cfg.initial_gap == 70.0 and cfg.initial_speed == 20.0 and cfg.v_ref == 25.0
     assert cfg.reward.headway_mode_s is None and cfg.reward.alive == 0.0
@@ -173,8 +173,8 @@ def test_paper_task_is_the_papers_experiment():
     np.testing.assert_allclose(obs, [70.0, 20.0, 0.0, 3.5, 0.0])  # gap, speed, relative speed, headway, closing rate
     _, r, *_ = env.step(np.zeros(1, np.float32))
     assert r == pytest.approx(math.exp(-(((info["v"] - 25.0) / 5.0) ** 2)), abs=0.02)
-    with pytest.raises(ValueError, match="task"):
-        GradedACCEnv(task="pap")
+    with pytest.raises(ValueError, match="env_preset"):
+        GradedACCEnv(env_preset="pap")
 
 
 def test_reward_validation():

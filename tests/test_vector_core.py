@@ -106,7 +106,7 @@ def test_observer_on_many_rows_equals_each_row_alone():
 def test_engine_observer_converges_to_a_constant_grade():
     """The batched observer estimates d = -g sin(theta) on constant grades (rate exp(-l t))."""
     thetas = np.array([-0.1, 0.0, 0.05, 0.15])
-    eng = BatchedACC(4, GradedACCConfig.for_task("paper", road="flat"), layer="none")
+    eng = BatchedACC(4, GradedACCConfig.for_preset("paper", road="flat"), layer="none")
     from dopcbf_gym.roads import ConstantGrade
 
     eng.set_rows(np.arange(4), np.full(4, 80.0), np.full(4, 20.0), np.full(4, 20.0), [ConstantGrade(t) for t in thetas])
@@ -117,7 +117,7 @@ def test_engine_observer_converges_to_a_constant_grade():
 
 
 def test_engine_rejects_bad_rows():
-    eng = BatchedACC(3, GradedACCConfig.for_task("paper"))
+    eng = BatchedACC(3, GradedACCConfig.for_preset("paper"))
     with pytest.raises(ValueError, match="every row"):
         eng.set_rows(np.array([0]), 1.0, 1.0, 1.0, [random_road(RNG)])
     with pytest.raises(ValueError, match="one road per row"):

@@ -156,7 +156,7 @@ def test_braking_leader_and_fixed_road_match():
 
 def test_make_vec_returns_native_env_with_time_limit():
     # the paper's constant leader: a coasting ego never reaches it within the time limit
-    env = gym.make_vec(ENV_ID, num_envs=3, vectorization_mode="vector_entry_point", road="flat", task="paper")
+    env = gym.make_vec(ENV_ID, num_envs=3, vectorization_mode="vector_entry_point", road="flat", env_preset="paper")
     assert isinstance(env, GradedACCVectorEnv)
     assert env.max_episode_steps == 1000 and env.num_envs == 3
     assert env.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
@@ -193,7 +193,7 @@ def test_spaces_and_info_layout_follow_gymnasium():
 
 
 def test_next_step_autoreset_ignores_the_action_and_returns_the_reset():
-    vec = batched_vec(2, None, "closed_form", 1000, task="paper")
+    vec = batched_vec(2, None, "closed_form", 1000, env_preset="paper")
     vec.reset(seed=0)
     full = np.ones((2, 1), dtype=np.float32)
     for _ in range(400):
@@ -202,7 +202,7 @@ def test_next_step_autoreset_ignores_the_action_and_returns_the_reset():
             break
     assert te.all()  # same initial state and actions: both crash on the same step
     obs_a, rew_a, te_a, tr_a, info_a = vec.step(np.array([[1.0], [-1.0]], dtype=np.float32))
-    fresh = GradedACCEnv(task="paper")
+    fresh = GradedACCEnv(env_preset="paper")
     obs0, _ = fresh.reset(seed=0)
     np.testing.assert_array_equal(obs_a[0], obs0)  # the reset state (initial gap, speed), action ignored
     np.testing.assert_array_equal(obs_a[0], obs_a[1])
@@ -254,7 +254,7 @@ def test_same_step_mode_gives_the_final_observation_and_the_same_trajectory():
 
 
 def test_reset_mask_resets_only_the_masked_sub_envs():
-    vec = GradedACCVectorEnv(3, layer="dopcbf", task="paper")
+    vec = GradedACCVectorEnv(3, layer="dopcbf", env_preset="paper")
     vec.reset(seed=0)
     for _ in range(5):
         vec.step(np.full((3, 1), 0.5, dtype=np.float32))

@@ -79,7 +79,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="leader kind (default: the task's, 'mixed': constant, braking or the HWFET schedule per episode)",
     )
     parser.add_argument(
-        "--task", choices=("acc", "paper"), default=None, help="named env task (default: 'acc'; 'paper': the paper's)"
+        "--env-preset",
+        choices=("acc", "paper"),  # dopcbf_gym.envs.ENV_PRESETS (the parser does not import the env)
+        default=None,
+        help="the env's named preset (default: 'acc'; 'paper': the paper's); not benchmark --task",
     )
     parser.add_argument(
         "--algo",
@@ -116,8 +119,8 @@ def run(args: argparse.Namespace) -> int:
     env_kwargs = {}
     if args.leader:
         env_kwargs["leader"] = args.leader
-    if args.task:
-        env_kwargs["task"] = args.task
+    if args.env_preset:
+        env_kwargs["env_preset"] = args.env_preset
     cfg = rl.TrainConfig.resolve(
         layer=args.layer,
         seed=args.seed,

@@ -1,4 +1,4 @@
-"""The ACC env's configuration: the named tasks, :class:`GradedACCConfig` (validated at construction), the
+"""The ACC env's configuration: the named presets, :class:`GradedACCConfig` (validated at construction), the
 road and start specifications and the observation (the env is :mod:`dopcbf_gym.envs.graded_acc`)."""
 
 from __future__ import annotations
@@ -16,8 +16,9 @@ from dopcbf_gym.kernel import observation_terms
 from dopcbf_gym.model import ACCModel, VehicleParams
 from dopcbf_gym.roads import RoadProfile
 
-#: named tasks: the keyword defaults each one sets (explicit keywords win)
-TASKS: dict[str, dict[str, Any]] = {
+#: the env's named presets (``env_preset=``): the keyword defaults each one sets (explicit keywords win); not
+#: the benchmark's tasks (``dopcbf benchmark --task``) nor the filter's gain presets (``gains=``)
+ENV_PRESETS: dict[str, dict[str, Any]] = {
     # ACC as it is meant: random leaders (constant, braking events, the HWFET schedule), a
     # time-headway efficiency term, an alive bonus, a safe initial state (the default)
     "acc": {},
@@ -49,8 +50,8 @@ def initial_gap(name: str, value: Any) -> float:
 class GradedACCConfig:
     """Configuration of :class:`GradedACCEnv` (a misspelt key is an error).
 
-    The defaults are the ``"acc"`` task; ``GradedACCConfig.for_task("paper", ...)`` (or
-    ``gym.make(..., task="paper")``) the paper's constant-leader experiment.
+    The defaults are the ``"acc"`` preset; ``GradedACCConfig.for_preset("paper", ...)`` (or
+    ``gym.make(..., env_preset="paper")``) the paper's constant-leader experiment.
 
     | field | unit | meaning |
     | --- | --- | --- |
@@ -93,25 +94,25 @@ class GradedACCConfig:
         object.__setattr__(self, "road", road_spec(self.road))
 
     @classmethod
-    def for_task(cls, task: str = "acc", **overrides: Any) -> GradedACCConfig:
-        """The configuration of a named task (:data:`TASKS`), with explicit keys overriding it."""
-        V.choice("task", task, tuple(TASKS))
-        return V.from_mapping(cls, {**TASKS[task], **overrides}, "GradedACCConfig")
+    def for_preset(cls, env_preset: str = "acc", **overrides: Any) -> GradedACCConfig:
+        """The configuration of a named preset (:data:`ENV_PRESETS`), with explicit keys overriding it."""
+        V.choice("env_preset", env_preset, tuple(ENV_PRESETS))
+        return V.from_mapping(cls, {**ENV_PRESETS[env_preset], **overrides}, "GradedACCConfig")
 
     @classmethod
-    def build(cls, config: Any = None, task: str | None = None, **kwargs: Any) -> GradedACCConfig:
-        """What the env constructors take: a ``config`` (object or mapping), or a ``task`` and keywords."""
-        if config is not None and (kwargs or task is not None):
-            raise TypeError("pass either config or task/keyword arguments, not both")
+    def build(cls, config: Any = None, env_preset: str | None = None, **kwargs: Any) -> GradedACCConfig:
+        """What the env constructors take: a ``config`` (object or mapping), or an ``env_preset`` and keywords."""
+        if config is not None and (kwargs or env_preset is not None):
+            raise TypeError("pass either config or env_preset/keyword arguments, not both")
         if config is None:
-            return cls.for_task(task or "acc", **kwargs)
+            return cls.for_preset(env_preset or "acc", **kwargs)
         return V.from_mapping(cls, config, "GradedACCConfig")
 
 
 #: the id of this env behind the safety filter (it takes the filter's keys too)
 SHIELDED_ID = "dopcbf_gym/GradedACCShielded-v0"
-#: every keyword :class:`GradedACCEnv` takes: its config's fields, ``config``, ``task`` and ``render_mode``
-ENV_KEYS = (*(f.name for f in fields(GradedACCConfig)), "config", "task", "render_mode")
+#: every keyword :class:`GradedACCEnv` takes: its config's fields, ``config``, ``env_preset`` and ``render_mode``
+ENV_KEYS = (*(f.name for f in fields(GradedACCConfig)), "config", "env_preset", "render_mode")
 
 
 def road_spec(road: Any) -> Any:
@@ -162,6 +163,6 @@ def safe_start_gap(v: float, model: ACCModel, margin_m: float = SAFE_START_MARGI
 
 
 __all__ = [
-    "ENV_KEYS", "GAP_RANGE_M", "SAFE_START_MARGIN_M", "SHIELDED_ID", "TASKS", "GradedACCConfig", "acc_observation",
+    "ENV_KEYS", "ENV_PRESETS", "GAP_RANGE_M", "SAFE_START_MARGIN_M", "SHIELDED_ID", "GradedACCConfig", "acc_observation",
     "initial_gap", "initial_speed", "road_spec", "safe_start_gap",
 ]  # fmt: skip

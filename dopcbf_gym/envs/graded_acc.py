@@ -54,11 +54,11 @@ class GradedACCEnv(gym.Env):
     `D_dot = v_l - v`, `v_dot = -c v^2/M + u - g sin(theta(s))`, `s_dot = v`, integrated by
     RK4 (`substeps` per control period `dt`, default 0.1 s). See `docs/model.md`.
 
-    ## Tasks (`task=`)
+    ## Presets (`env_preset=`)
     `"acc"` (default): random graded roads, a random leader each episode (constant speed,
     random braking events, or the EPA HWFET schedule), a safe start behind it, and the ACC
     reward. `"paper"`: the paper's constant 20 m/s leader, 70 m / 20 m/s start and speed
-    tracking to 25 m/s. Explicit keywords override the task's values.
+    tracking to 25 m/s. Explicit keywords override the preset's values.
 
     ## Reward
     See :mod:`dopcbf_gym.envs.rewards`: alive bonus + `max(time-headway term, speed tracking)`
@@ -97,12 +97,12 @@ class GradedACCEnv(gym.Env):
         self,
         config: GradedACCConfig | dict[str, Any] | None = None,
         render_mode: str | None = None,
-        task: str | None = None,
+        env_preset: str | None = None,
         **kwargs: Any,
     ):
         if config is None:
             check_env_keys("GradedACCEnv", kwargs, ENV_KEYS, SHIELDED_ID)
-        self.config = GradedACCConfig.build(config, task, **kwargs)
+        self.config = GradedACCConfig.build(config, env_preset, **kwargs)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         self.render_mode = render_mode

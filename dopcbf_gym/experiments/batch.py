@@ -88,7 +88,7 @@ def simulate_batch(
 
     t = dt * np.arange(1, steps + 1)
     solve_time = np.full(steps, math.nan)
-    w = RewardConfig.paper().resolve(float(p.u_min), float(p.u_max), dt)  # as the runner's env (task "paper")
+    w = RewardConfig.paper().resolve(float(p.u_min), float(p.u_max), dt)  # as the runner's env (env preset "paper")
     out = []
     for i in range(n):
         hit = np.flatnonzero(columns["D"][i] <= 0.0)

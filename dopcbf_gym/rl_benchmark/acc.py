@@ -96,7 +96,7 @@ class ACCTask(Task):
         if scenario == "three_section":
             from dopcbf_gym.roads import three_section_road
 
-            env_kwargs: dict[str, Any] = {"task": "paper", "road": "three_section"}
+            env_kwargs: dict[str, Any] = {"env_preset": "paper", "road": "three_section"}
             sections = dict(three_section_road().sections)
         else:
             env_kwargs = {"leader": scenario}

@@ -53,7 +53,7 @@ def batched_road_study(
     """
     n = V.positive_int("n_roads", n_roads)
     steps = V.positive_int("steps", steps)
-    cfg = GradedACCConfig.for_task("paper", **{"dt": dt, **(config or {})})  # the paper's constant leader
+    cfg = GradedACCConfig.for_preset("paper", **{"dt": dt, **(config or {})})  # the paper's constant leader
     eng = BatchedACC(n, cfg, layer=layer, gains=gains, solver="closed_form")
     roads = [random_road(np.random.default_rng(seed + i)) for i in range(n)]
     eng.set_rows(

@@ -94,7 +94,7 @@ class GradedACCVectorEnv(RowsVectorEnv):
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         render_mode: str | None = None,
         config: GradedACCConfig | dict[str, Any] | None = None,
-        task: str | None = None,
+        env_preset: str | None = None,
         info: str = "full",
         **kwargs: Any,
     ) -> None:
@@ -103,7 +103,7 @@ class GradedACCVectorEnv(RowsVectorEnv):
         super().__init__(num_envs, max_episode_steps, autoreset_mode)
         self.info_mode = V.choice("info", info, ("full", "lean"))
         filter_kw, env_kwargs = FilterConfig.split(kwargs)
-        self.config = GradedACCConfig.build(config, task, **env_kwargs)
+        self.config = GradedACCConfig.build(config, env_preset, **env_kwargs)
         self.safety = filter_config(safety, filter_kw)
         self.layer = None if self.safety is None else self.safety.layer
         # one scalar env per sub-env: it owns the sub-env's np_random and draws its roads,
