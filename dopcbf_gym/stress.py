@@ -134,7 +134,8 @@ class StressAgent:
         return a
 
 
-def _leader_config(kind: str) -> LeaderConfig:
+def leader_config(kind: str) -> LeaderConfig:
+    """The suite's leader of kind ``kind`` (:data:`LEADERS`; ``"stop_and_go"`` is the trace STOP_AND_GO)."""
     V.choice("leader", kind, LEADERS)
     if kind == "hwfet":
         return LeaderConfig.hwfet()
@@ -227,7 +228,7 @@ def run_job(cfg: StressConfig, setting: str, leader: str, mismatch: str, job_ind
     nominal = VehicleParams(theta_max=env.theta_max)
     fm, fd = MISMATCHES[mismatch]
     plant = replace(nominal, mass=nominal.mass * fm, drag=nominal.drag * fd)
-    config = GradedACCConfig.for_preset("acc", params=plant, leader=_leader_config(leader))
+    config = GradedACCConfig.for_preset("acc", params=plant, leader=leader_config(leader))
     cells = [(fam, ag) for ag in cfg.agents for fam in cfg.families]  # one agent's rows together
     E = cfg.episodes
     n = len(cells) * E

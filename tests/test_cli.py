@@ -242,6 +242,5 @@ def test_a_hyperparameter_of_the_wrong_type_is_named_with_the_type_it_needs(tmp_
         rl.TrainConfig.resolve(hyperparams_file=bad)
     cfg = rl.TrainConfig.resolve(overrides={"learning_rate": 1e-4, "clip_range_vf": None, "n_epochs": 3})
     assert cfg.hyperparams["n_epochs"] == 3
-    from dopcbf_gym.commands.train import _kv
-
-    assert _kv("learning_rate=1e-4") == ("learning_rate", 1e-4)  # YAML 1.1 reads 1e-4 as a string
+    hp = build_parser().parse_args(["train", "--hp", "learning_rate=1e-4"]).hp
+    assert hp == [("learning_rate", 1e-4)]  # YAML 1.1 reads 1e-4 as a string

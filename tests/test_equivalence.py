@@ -23,7 +23,7 @@ from dopcbf_gym.interface import piecewise_accel_to_action, piecewise_action_to_
 from dopcbf_gym.model import ACCModel, VehicleParams
 from dopcbf_gym.qp import project_1d
 from dopcbf_gym.roads import random_road
-from dopcbf_gym.stress import AGENTS, StressAgent, _leader_config, initial_states, make_road
+from dopcbf_gym.stress import AGENTS, StressAgent, initial_states, leader_config, make_road
 from dopcbf_gym.systems.acc import DesignEnvelope, preset_gains
 from dopcbf_gym.vector.engine import BatchedACC
 
@@ -133,7 +133,7 @@ def test_derived_acc_filter_equals_the_hand_written_one_on_the_stress_roads_with
     env = DesignEnvelope()
     nominal = VehicleParams()
     heavy = replace(nominal, mass=nominal.mass * 1.1, drag=nominal.drag * 0.8)
-    cfg = GradedACCConfig.for_preset("acc", params=nominal, leader=_leader_config(leader))
+    cfg = GradedACCConfig.for_preset("acc", params=nominal, leader=leader_config(leader))
     rng = np.random.default_rng(5)
     per = 40
     families = ("ramp", "crest", "ramp_steep", "step")

@@ -127,7 +127,7 @@ def test_policy_from_observation_resets_its_observer_each_episode():
     b = rollout(env, ctl, seed=0, max_steps=50)
     np.testing.assert_array_equal(a["u"], b["u"])
     # the observer converged to the true disturbance (float32 observations: 1e-3 m/s^2)
-    assert ctl._observer.d_hat[0, 0] == pytest.approx(MODEL.disturbance(0.1), abs=1e-3)
+    assert ctl.d_hat == pytest.approx(MODEL.disturbance(0.1), abs=1e-3)
 
 
 def test_bad_inputs_raise_clear_errors():

@@ -216,18 +216,18 @@ def test_seeding_matches_scalar_envs_seeded_seed_plus_i():
     for i in range(3):
         env = GradedACCEnv()
         env.reset(seed=11 + i)
-        np.testing.assert_array_equal(vec._envs[i].road.theta_knots, env.road.theta_knots)
+        np.testing.assert_array_equal(vec.sub_env(i).road.theta_knots, env.road.theta_knots)
         th = vec.engine.roads.grade(np.full(3, 1234.5))[i]
         assert th == env.road.grade(1234.5)
-    roads = [vec._envs[i].road.theta_knots.copy() for i in range(3)]
+    roads = [vec.sub_env(i).road.theta_knots.copy() for i in range(3)]
     assert not np.array_equal(roads[0], roads[1])
     vec.reset(seed=[11, 12, 13])
-    assert all(np.array_equal(vec._envs[i].road.theta_knots, roads[i]) for i in range(3))
+    assert all(np.array_equal(vec.sub_env(i).road.theta_knots, roads[i]) for i in range(3))
     vec.reset()  # unseeded: each sub-env's generator continues, as a scalar env's does
     env = GradedACCEnv()
     env.reset(seed=11)
     env.reset()
-    np.testing.assert_array_equal(vec._envs[0].road.theta_knots, env.road.theta_knots)
+    np.testing.assert_array_equal(vec.sub_env(0).road.theta_knots, env.road.theta_knots)
     with pytest.raises(ValueError, match="length"):
         vec.reset(seed=[1, 2])
 

@@ -241,6 +241,12 @@ class NominalController:
         if self._qp is not None:
             self._qp.reset()
 
+    @property
+    def d_hat(self) -> float:
+        """The controller's own observer's estimate now [m/s^2] (not used with ``use_observer=False`` or a
+        ``d_hat_source``)."""
+        return float(self._observer.d_hat[0, 0])
+
     def _d_hat(self, x: np.ndarray) -> float:
         if not self.use_observer:
             return 0.0
