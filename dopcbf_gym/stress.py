@@ -135,7 +135,8 @@ class StressAgent:
         return a
 
 
-def _leader_config(kind: str) -> LeaderConfig:
+def leader_config(kind: str) -> LeaderConfig:
+    """The suite's leader of kind ``kind`` (:data:`LEADERS`; ``"stop_and_go"`` is the trace STOP_AND_GO)."""
     V.choice("leader", kind, LEADERS)
     if kind == "hwfet":
         return LeaderConfig.hwfet()
@@ -228,7 +229,7 @@ def run_job(cfg: StressConfig, setting: str, leader: str, mismatch: str, job_ind
     nominal = VehicleParams(theta_max=env.theta_max)
     fm, fd = MISMATCHES[mismatch]
     plant = replace(nominal, mass=nominal.mass * fm, drag=nominal.drag * fd)
-    config = GradedACCConfig.for_task("acc", params=plant, leader=_leader_config(leader))
+    config = GradedACCConfig.for_preset("acc", params=plant, leader=leader_config(leader))
     cells = [(fam, ag) for ag in cfg.agents for fam in cfg.families]  # one agent's rows together
     E = cfg.episodes
     n = len(cells) * E
@@ -244,13 +245,15 @@ def run_job(cfg: StressConfig, setting: str, leader: str, mismatch: str, job_ind
             declared_roads=declared,
         )  # fmt: skip
     v_lead0 = np.array([p.speed0 for p in plans])
+    if eng.filter is None:  # cannot happen: the engine was given a safety config
+        raise RuntimeError("the stress engine has no filter")
     D0, v0 = initial_states(rng, v_lead0, eng.plant, eng.filter.gains.sigma)
     eng.set_rows(np.arange(n), D0, v0, v_lead0, roads, plans)
     per_agent = E * len(cfg.families)
     agents = [StressAgent(ag, per_agent, config.dt, rng) for ag in cfg.agents]
     steps = int(round(cfg.horizon_s / config.dt))
     alive = np.ones(n, dtype=bool)
-    min_h = true_barrier(eng.D, eng.v, eng.roads.grade(eng.s), eng.plant)
+    min_h = np.asarray(true_barrier(eng.D, eng.v, eng.roads.grade(eng.s), eng.plant))  # arrays in, an array out
     first_violation = np.full(n, -1)
     first_flag = np.where(eng.hold, -1, 0)  # -1: never flagged; step index (0 = at the start)
     flagged_steps = np.zeros(n)

@@ -48,11 +48,12 @@ import numpy as np
 import scipy.sparse as sp
 
 from dopcbf_gym import _validate as V
+from dopcbf_gym._jit import FloatOrArray
 from dopcbf_gym.clf import clf_minimiser, clf_row
 from dopcbf_gym.filter import SOLVERS, Filter, FilterConfig
 from dopcbf_gym.interface import piecewise_accel_to_action
 from dopcbf_gym.layers import LAYERS
-from dopcbf_gym.model import ACCModel, ArrayLike
+from dopcbf_gym.model import ACCModel
 from dopcbf_gym.qp import make_osqp, project_1d, reset_osqp
 from dopcbf_gym.systems.acc import ACCSystem, CBFGains
 
@@ -70,12 +71,12 @@ class CLFParams:
             object.__setattr__(self, name, V.positive(name, getattr(self, name)))
 
 
-def clf_terms(v: ArrayLike, d_hat: ArrayLike, model: ACCModel, clf: CLFParams):
+def clf_terms(v: FloatOrArray, d_hat: FloatOrArray, model: ACCModel, clf: CLFParams):
     """:func:`clf_row` with the model's drag and the CLF's parameters."""
     return clf_row(v, d_hat, model.drag_per_mass, clf.v_ref, clf.gamma)
 
 
-def clf_unconstrained(v: ArrayLike, d_hat: ArrayLike, model: ACCModel, clf: CLFParams) -> ArrayLike:
+def clf_unconstrained(v: FloatOrArray, d_hat: FloatOrArray, model: ACCModel, clf: CLFParams) -> FloatOrArray:
     """:func:`clf_minimiser` with the model's drag and the CLF's parameters (scalar or batch)."""
     return clf_minimiser(v, d_hat, model.drag_per_mass, clf.v_ref, clf.gamma, clf.p)
 
@@ -202,7 +203,7 @@ class NominalController:
         self.d_hat_source = d_hat_source
         self.state_source = state_source
         p = self.model.params
-        self.u_min, self.u_max = float(p.u_min), float(p.u_max)
+        self.u_min, self.u_max = p.accel_bounds
         self._qp = CLFCBFQP(self.clf, self.u_min, self.u_max) if self.solver == "osqp" else None
         self._fresh = True
         self._u_last = 0.0
@@ -238,6 +239,12 @@ class NominalController:
         self._u_last = 0.0
         if self._qp is not None:
             self._qp.reset()
+
+    @property
+    def d_hat(self) -> float:
+        """The controller's own observer's estimate now [m/s^2] (not used with ``use_observer=False`` or a
+        ``d_hat_source``)."""
+        return float(self._observer.d_hat[0, 0])
 
     def _d_hat(self, x: np.ndarray) -> float:
         if not self.use_observer:
@@ -300,7 +307,7 @@ class BatchedNominalPolicy:
         self.model = ACCModel() if model is None else model
         self.clf = V.from_mapping(CLFParams, clf, "clf")
         p = self.model.params
-        self.u_min, self.u_max = float(p.u_min), float(p.u_max)
+        self.u_min, self.u_max = p.accel_bounds
 
     def reset(self) -> None:
         """Stateless: the estimate lives in the engine."""
@@ -310,7 +317,7 @@ class BatchedNominalPolicy:
         if d_hat is None:
             raise ValueError("BatchedNominalPolicy needs an engine that runs the observer (layer 'none' or a filter)")
         u = np.clip(clf_unconstrained(engine.v, d_hat, self.model, self.clf), self.u_min, self.u_max)
-        return piecewise_accel_to_action(u, self.u_min, self.u_max)[:, None]
+        return np.asarray(piecewise_accel_to_action(u, self.u_min, self.u_max))[:, None]  # an array for array u
 
 
 def _vehicle(values) -> Any:
