@@ -15,6 +15,7 @@ from dopcbf_gym.agents.goal_pd import GoalPD
 from dopcbf_gym.envs.quadrotor import QuadrotorConfig, QuadrotorWindEnv
 from dopcbf_gym.envs.wind import WindBatch, WindConfig
 from dopcbf_gym.experiments.quadrotor import QuadrotorStudyConfig, run_study
+from dopcbf_gym.layers import DISTURBANCE_LAYERS
 from dopcbf_gym.vector.quadrotor import BatchedQuadrotor
 from dopcbf_gym.wrappers import SafetyFilter
 
@@ -118,11 +119,11 @@ def test_batched_engine_equals_the_scalar_env_with_the_filter():
 
 
 def test_the_study_shows_the_layers_apart():
-    """On 60 wind fields: the observer layers never leave the true safe set, the CBF does; DOp-CBF is faster
+    """On 60 wind fields: the layers that account for the wind never leave the true safe set, the CBF does; DOp-CBF is faster
     to the goal than the robust layer."""
     res = run_study(QuadrotorStudyConfig(fields=60, horizon_s=20.0))
     by = {r["layer"]: r for r in res["rows"]}
-    for layer in ("dopcbf", "docbf", "robust"):
+    for layer in DISTURBANCE_LAYERS:
         assert by[layer]["violations"] == 0 and by[layer]["collisions"] == 0
     assert by["cbf"]["violations"] > 10
     assert by["dopcbf"]["time_to_goal_median_s"] < by["robust"]["time_to_goal_median_s"]

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from dopcbf_gym.envs import GradedACCEnv
+from dopcbf_gym.layers import DISTURBANCE_LAYERS
 from dopcbf_gym.systems.acc import CBFGains
 from dopcbf_gym.wrappers import SafetyFilter
 
@@ -60,7 +61,7 @@ def test_dopcbf_keeps_true_barrier_on_200_random_roads(policy):
     assert len(unsafe_unfiltered) >= (N_ROADS // 2 if policy is FULL_THROTTLE else 3), unsafe_unfiltered
 
 
-@pytest.mark.parametrize("layer", ["dopcbf", "docbf", "robust"])
+@pytest.mark.parametrize("layer", DISTURBANCE_LAYERS)
 @pytest.mark.parametrize("solver", ["osqp", "closed_form"])
 def test_observer_layers_safe_on_three_section_road(layer, solver):
     env = SafetyFilter(GradedACCEnv(task="paper", road="three_section"), layer=layer, solver=solver)

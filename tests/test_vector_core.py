@@ -8,6 +8,7 @@ import pytest
 from dopcbf_gym.envs.acc_config import GradedACCConfig
 from dopcbf_gym.envs.leaders import leader_speed_limit
 from dopcbf_gym.filter import Filter, FilterConfig
+from dopcbf_gym.layers import LAYERS
 from dopcbf_gym.model import ACCModel
 from dopcbf_gym.qp import project_1d
 from dopcbf_gym.roads import RoadBatch, random_road
@@ -51,7 +52,7 @@ def test_leader_limit_batch_equals_scalar():
     assert leader_speed_limit(1.0, 29.95, 0.1, 5.0, 30.0) == pytest.approx(0.5)
 
 
-@pytest.mark.parametrize("layer", ["cbf", "docbf", "dopcbf", "robust", "none"])
+@pytest.mark.parametrize("layer", LAYERS)
 @pytest.mark.parametrize("fallback", [None, "robust"])
 def test_decisions_on_many_rows_equal_each_row_alone(layer, fallback):
     """The compiled loop over rows (serial and parallel) against one row at a time."""

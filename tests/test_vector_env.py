@@ -9,6 +9,7 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 import dopcbf_gym  # noqa: F401  (registers the ids)
 from dopcbf_gym.envs.graded_acc import GradedACCEnv
+from dopcbf_gym.layers import LAYERS
 from dopcbf_gym.roads import KnotRoad, RoadBatch, random_road
 from dopcbf_gym.vector import GradedACCVectorEnv
 from dopcbf_gym.wrappers.safety_filter import SafetyFilter
@@ -115,7 +116,7 @@ def compare_runs(filt, solver, tol, steps=260, max_steps=110, seed=7, filter_kw=
     return stats
 
 
-@pytest.mark.parametrize("filt", [None, "none", "cbf", "docbf", "dopcbf", "robust"])
+@pytest.mark.parametrize("filt", [None, *LAYERS])
 def test_closed_form_matches_scalar_envs_to_1e9(filt):
     compare_runs(filt, "closed_form", 1e-9)
 

@@ -52,7 +52,7 @@ from dopcbf_gym.clf import clf_minimiser, clf_row
 from dopcbf_gym.filter import SOLVERS as NOMINAL_SOLVERS  # noqa: E402 (the one list)
 from dopcbf_gym.filter import Filter, FilterConfig
 from dopcbf_gym.interface import piecewise_accel_to_action
-from dopcbf_gym.layers import LAYERS
+from dopcbf_gym.layers import ESTIMATE_LAYERS, LAYERS
 from dopcbf_gym.model import ACCModel, ArrayLike
 from dopcbf_gym.qp import make_osqp, project_1d, reset_osqp
 from dopcbf_gym.systems.acc import ACCSystem, CBFGains
@@ -144,7 +144,7 @@ class NominalController:
     ``feasible``, ``h``, ``d_hat``).
 
     ## Layers
-    ``layer`` in ``("cbf", "docbf", "dopcbf", "robust")`` puts that barrier's row in the QP
+    ``layer`` a projecting layer (:data:`~dopcbf_gym.layers.PROJECTING_LAYERS`) puts that barrier's row in the QP
     (the paper's controllers); ``layer="none"`` is the CLF-only controller, the nominal source
     for :class:`~dopcbf_gym.wrappers.SafetyFilter` (the filter then adds the barrier).
 
@@ -153,9 +153,9 @@ class NominalController:
     speed and its own last command (right when nobody modifies the command). Pass
     ``d_hat_source`` (a callable returning ``d_hat`` [m/s^2]), e.g. the filter's observer,
     to use another estimate, or ``use_observer=False`` to assume ``d_hat = 0`` (the default
-    for ``cbf`` and ``robust``, which have no disturbance knowledge). ``state_source`` (a
-    callable returning ``(D, v, v_lead)``) replaces the float32 observation by exact
-    measurements.
+    for the layers outside :data:`~dopcbf_gym.layers.ESTIMATE_LAYERS`, e.g. ``cbf`` and ``robust``,
+    which have no disturbance knowledge). ``state_source`` (a callable returning ``(D, v, v_lead)``)
+    replaces the float32 observation by exact measurements.
 
     ## Parameters
     ``clf``: :class:`CLFParams` (``v_ref`` [m/s], ``gamma`` [1/s], ``p`` [s^2/m^2]);
@@ -198,7 +198,7 @@ class NominalController:
                                                                                   fallback=None), self.dt)  # fmt: skip
         self._observer = self.filter.new_rows(1)
         if use_observer is None:
-            use_observer = self.layer in ("none", "docbf", "dopcbf")
+            use_observer = self.layer in ESTIMATE_LAYERS
         self.use_observer = bool(use_observer)
         self.d_hat_source = d_hat_source
         self.state_source = state_source
@@ -213,14 +213,13 @@ class NominalController:
     def behind(cls, safety_filter, clf: CLFParams | dict | None = None) -> NominalController:
         """The CLF-only nominal for a :class:`~dopcbf_gym.wrappers.SafetyFilter` of the ACC, wired to it.
 
-        Reads the exact measurements of the filtered env and, for the observer layers
-        (``docbf``, ``dopcbf``, ``none``), the filter's ``d_hat``; ``cbf`` and ``robust``
-        get ``d_hat = 0`` (no disturbance knowledge). The pair computes the paper's joint
-        CLF-CBF-QP of the filter's layer.
+        Reads the exact measurements of the filtered env and, for the layers that use the estimate
+        (:data:`~dopcbf_gym.layers.ESTIMATE_LAYERS`), the filter's ``d_hat``; the others get ``d_hat = 0``
+        (no disturbance knowledge). The pair computes the paper's joint CLF-CBF-QP of the filter's layer.
         """
         iface = safety_filter.iface
         flt = safety_filter.filter
-        informed = safety_filter.layer in ("docbf", "dopcbf", "none")
+        informed = safety_filter.layer in ESTIMATE_LAYERS
         v = flt.setup.values
         return cls(
             ACCModel(_vehicle(v)),

@@ -17,7 +17,7 @@ from dopcbf_gym.commands._args import (
     prepare_out,
     removed_on_error,
 )
-from dopcbf_gym.layers import PROJECTING_LAYERS
+from dopcbf_gym.layers import BASELINE_FIRST
 
 HELP = "DOp-CBF filter on highway-env traffic with a graded road: violations, collisions, jerk per agent"
 DOCS = "docs/highway.md"
@@ -25,7 +25,7 @@ DOCS = "docs/highway.md"
 # light constants of the study (the parser must not import highway-env)
 SCENARIOS = ("single", "multi")
 AGENTS = ("random", "idm", "linear", "full_throttle")
-LAYERS = ("none", *PROJECTING_LAYERS)
+LAYERS = BASELINE_FIRST
 
 
 def configure(parser: argparse.ArgumentParser) -> None:

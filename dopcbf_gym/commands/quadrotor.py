@@ -9,18 +9,19 @@ from __future__ import annotations
 import argparse
 
 from dopcbf_gym.commands._args import nonnegative_int, positive_float, positive_int, prepare_out, removed_on_error
+from dopcbf_gym.layers import QUADROTOR_ORDER
 
 HELP = "the four safety layers on the planar quadrotor in wind: violations, time to goal, comfort"
 DOCS = "docs/systems.md"
 DOCS_START, DOCS_END = "<!-- quadrotor-study:start -->", "<!-- quadrotor-study:end -->"
-LAYERS = ("dopcbf", "docbf", "robust", "cbf", "none")
+LAYERS = (*QUADROTOR_ORDER, "none")  # the study's layers, or no filter
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fields", type=positive_int, default=1000, help="seeded wind fields (episodes) per layer")
     parser.add_argument("--horizon", type=positive_float, default=30.0, help="episode length [s]")
     parser.add_argument("--seed", type=nonnegative_int, default=0, help="first generator's seed")
-    parser.add_argument("--layers", nargs="+", choices=LAYERS, default=["dopcbf", "docbf", "robust", "cbf"],
+    parser.add_argument("--layers", nargs="+", choices=LAYERS, default=list(QUADROTOR_ORDER),
                         help="the layers compared")  # fmt: skip
     parser.add_argument("--out", default="results/quadrotor", help="output directory")
     parser.add_argument("--docs", default=None, help="also write the table into this Markdown file between its markers, "

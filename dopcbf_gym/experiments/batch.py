@@ -23,6 +23,7 @@ from dopcbf_gym.envs.rewards import RewardConfig, reward_terms
 from dopcbf_gym.experiments.runner import ExperimentConfig, effective_gains
 from dopcbf_gym.filter import EnvelopeWarning, Filter, FilterConfig
 from dopcbf_gym.kernel import ROW, kernel_params, start_filter, study_rows
+from dopcbf_gym.layers import PROJECTING_LAYERS
 from dopcbf_gym.model import ACCModel
 from dopcbf_gym.roads import RoadBatch, RoadProfile
 from dopcbf_gym.rollout import Trajectory
@@ -49,7 +50,7 @@ def simulate_batch(
     if not isinstance(cfg, ExperimentConfig):
         raise TypeError(f"cfg must be an ExperimentConfig, got {type(cfg).__name__}")
     if cfg.layer == "none":
-        raise ValueError("simulate_batch needs a safety layer (cbf, docbf, dopcbf, robust), got 'none'")
+        raise ValueError(f"simulate_batch needs a safety layer ({', '.join(PROJECTING_LAYERS)}), got 'none'")
     batch = roads if isinstance(roads, RoadBatch) else RoadBatch(roads)
     if gains is None:  # one set of gains for the batch: the preset's for its fastest-changing road
         worst = max(batch.roads, key=lambda r: r.max_grade_rate)

@@ -36,7 +36,7 @@ from dopcbf_gym.io import (
     jsonable,
     read_jsonl,
 )
-from dopcbf_gym.layers import PROJECTING_LAYERS
+from dopcbf_gym.layers import BASELINE_FIRST
 from dopcbf_gym.systems.acc import CBFGains
 
 SCENARIOS: dict[str, dict[str, Any]] = {
@@ -44,7 +44,7 @@ SCENARIOS: dict[str, dict[str, Any]] = {
     "multi": {"lanes_count": 3, "vehicles_count": 12},  # the cut-in stress case
 }
 AGENTS = ("random", "idm", "linear", "full_throttle")
-LAYERS = ("none", *PROJECTING_LAYERS)  # the table's order: the unfiltered baseline first
+LAYERS = BASELINE_FIRST  # the table's order: the unfiltered baseline first
 EXTRA_KEYS = ("cut_in", "side_collision")
 
 COLUMNS = (

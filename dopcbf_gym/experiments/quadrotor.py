@@ -23,13 +23,13 @@ from dopcbf_gym import _validate as V
 from dopcbf_gym.agents.goal_pd import GoalPD
 from dopcbf_gym.envs.quadrotor import QuadrotorConfig
 from dopcbf_gym.io import atomic_save_figure, atomic_write_json, fingerprint, markdown_table
-from dopcbf_gym.layers import PROJECTING_LAYERS
+from dopcbf_gym.layers import LAYERS, QUADROTOR_ORDER
 from dopcbf_gym.vector.quadrotor import BatchedQuadrotor
 
 #: a true barrier below this [m] counts as a violation (round-off is ~1e-12 m)
 VIOLATION_TOL_M = 1e-6
 #: the study's layers, in the report's order
-STUDY_LAYERS = ("dopcbf", "docbf", "robust", "cbf")
+STUDY_LAYERS = QUADROTOR_ORDER
 LABELS = {
     "dopcbf": "DOp-CBF",
     "docbf": "DO-CBF",
@@ -65,7 +65,7 @@ class QuadrotorStudyConfig:
         V.positive_int("fields", self.fields)
         V.positive("horizon_s", self.horizon_s)
         for layer in self.layers:
-            V.choice("layer", layer, (*PROJECTING_LAYERS, "none"))
+            V.choice("layer", layer, LAYERS)
         object.__setattr__(self, "layers", tuple(self.layers))
         object.__setattr__(self, "env", V.from_mapping(QuadrotorConfig, self.env, "env"))
 

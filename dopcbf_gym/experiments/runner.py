@@ -47,7 +47,7 @@ class ExperimentConfig:
 
     | field | unit | meaning |
     | --- | --- | --- |
-    | `layer` | - | `"cbf"`, `"docbf"`, `"dopcbf"`, `"robust"` or `"none"` |
+    | `layer` | - | a safety layer (:data:`~dopcbf_gym.layers.LAYERS`) |
     | `road` | - | a road spec (`"three_section"`, dict, :class:`RoadProfile`) |
     | `horizon_s` | s | simulated time |
     | `dt` | s | control period (the paper's ode45 runs continuously; 0.01 s is close) |

@@ -41,7 +41,7 @@ class FilterConfig:
 
     | field | meaning |
     | --- | --- |
-    | `layer` | `"dopcbf"` (default), `"docbf"`, `"cbf"`, `"robust"`, or `"none"` (observer runs, action passes) |
+    | `layer` | a safety layer (:data:`~dopcbf_gym.layers.LAYERS`; default `"dopcbf"`; `"none"`: the observer runs, the action passes) |
     | `gains` | the system's gains: a :class:`~dopcbf_gym.system.Gains` or dict, or a preset name the system defines (the ACC: `"certified"`, `"certified_constant"`, `"paper"`); `None`: the system's default |
     | `envelope` | the design envelope the guarantee is claimed for, in the system's terms (the ACC: a :class:`~dopcbf_gym.systems.acc.DesignEnvelope` or dict); `None`: the system's default |
     | `fallback` | a layer whose rows are added while the assumptions fail; `"auto"` (default): `"robust"` for the projecting layers, none for `"none"` and `"robust"`; `None`: the layer alone |

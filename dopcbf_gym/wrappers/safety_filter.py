@@ -26,7 +26,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     ## Configuration
     A :class:`~dopcbf_gym.filter.FilterConfig` (``config=``, an object or a dict) and/or its fields as
-    keywords: ``layer`` (`"dopcbf"` default, `"docbf"`, `"cbf"`, `"robust"`, `"none"`: the
+    keywords: ``layer`` (one of :data:`~dopcbf_gym.layers.LAYERS`, `"dopcbf"` default; `"none"`: the
     observer runs and everything is reported, but the action passes), ``gains``, ``envelope``,
     ``fallback`` (default `"auto"`: the robust layer's rows are added while the assumptions fail),
     ``solver`` (`"closed_form"` default, `"osqp"` the reference), ``model`` (the system the filter
