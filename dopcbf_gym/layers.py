@@ -53,44 +53,10 @@ LAYER_SPECS: tuple[LayerSpec, ...] = (
 LAYERS = cast("tuple[Layer, ...]", tuple(s.name for s in LAYER_SPECS))
 #: the layers that project the action
 PROJECTING_LAYERS = cast("tuple[Layer, ...]", tuple(s.name for s in LAYER_SPECS if s.projects))
-#: the layers whose rows use the observer's estimate ``d_hat`` (a nominal controller behind them may too)
-ESTIMATE_LAYERS = cast("tuple[Layer, ...]", tuple(s.name for s in LAYER_SPECS if s.disturbance == "estimate"))
-#: the projecting layers that account for the disturbance (its estimate or its worst case): the ones that
-#: keep the true barrier; ``cbf`` ignores the disturbance
-DISTURBANCE_LAYERS = cast(
-    "tuple[Layer, ...]", tuple(s.name for s in LAYER_SPECS if s.projects and s.disturbance != "zero")
-)
-
-
-def ordered(*first: Layer, among: tuple[Layer, ...] = PROJECTING_LAYERS) -> tuple[Layer, ...]:
-    """``among`` (layers of the table) reordered: ``first`` in that order, then the others in the table's order.
-
-    The one way a study, table or figure orders layers differently from the table: the set stays the table's
-    (a new layer is appended), only the order is the caller's.
-    """
-    unknown = [n for n in first if n not in among]
-    if unknown or len(set(first)) != len(first):
-        raise ValueError(f"{first} must name distinct layers of {among}")
-    return (*first, *(n for n in among if n not in first))
-
-
-#: the layers a filter's ``fallback=`` may name (they project; ``robust`` first: it needs no rate assumption)
-FALLBACK_LAYERS = ordered("robust", "docbf", "dopcbf", "cbf")
-#: the three layers the paper compares (the regular CBF, DO-CBF, DOp-CBF), in its order
-PAPER_LAYERS: tuple[Layer, ...] = ("cbf", "docbf", "dopcbf")
-#: the reproduction's order (its three-section runs, table and figures): the paper's three, then the
-#: others that project (the robust worst-case baseline)
-PAPER_ORDER = ordered(*PAPER_LAYERS)
-#: the quadrotor study's order (its table and figure): DOp-CBF first, the CBF that ignores the wind last
-QUADROTOR_ORDER = ordered("dopcbf", "docbf", "robust", "cbf")
-#: the highway study's order: the unfiltered baseline first, then the filters in the table's order
-BASELINE_FIRST = ordered("none", among=LAYERS)
+#: the layers a filter's ``fallback=`` may name (they project; ``robust`` needs no rate assumption)
+FALLBACK_LAYERS: tuple[Layer, ...] = ("robust", "docbf", "dopcbf", "cbf")
 #: a layer's code in compiled code (its index in :data:`LAYER_SPECS`)
 LAYER_CODES: dict[str, int] = {s.name: i for i, s in enumerate(LAYER_SPECS)}
 
 
-__all__ = [
-    "BASELINE_FIRST", "DISTURBANCE_LAYERS", "ESTIMATE_LAYERS", "FALLBACK_LAYERS", "LAYERS", "LAYER_CODES",
-    "LAYER_SPECS", "PAPER_LAYERS", "PAPER_ORDER", "PROJECTING_LAYERS", "QUADROTOR_ORDER", "Layer", "LayerSpec",
-    "ordered",
-]  # fmt: skip
+__all__ = ["FALLBACK_LAYERS", "LAYERS", "LAYER_CODES", "LAYER_SPECS", "PROJECTING_LAYERS", "Layer", "LayerSpec"]

@@ -15,7 +15,7 @@ from dopcbf_gym.agents.goal_pd import GoalPD
 from dopcbf_gym.envs.quadrotor import QuadrotorConfig, QuadrotorWindEnv
 from dopcbf_gym.envs.wind import WindBatch, WindConfig
 from dopcbf_gym.experiments.quadrotor import QuadrotorStudyConfig, run_study
-from dopcbf_gym.layers import DISTURBANCE_LAYERS
+from dopcbf_gym.layer_sets import DISTURBANCE_LAYERS
 from dopcbf_gym.vector.quadrotor import BatchedQuadrotor
 from dopcbf_gym.wrappers import SafetyFilter
 

@@ -12,7 +12,7 @@ from dopcbf_gym.experiments.batch import simulate_batch
 from dopcbf_gym.experiments.reproduce import OUTPUT_FILES
 from dopcbf_gym.experiments.runner import ExperimentConfig, effective_gains, run_experiment
 from dopcbf_gym.experiments.study import StudyConfig, run_study
-from dopcbf_gym.layers import PAPER_LAYERS
+from dopcbf_gym.layer_sets import PAPER_LAYERS
 from dopcbf_gym.metrics import distribution, improvement_pct, safety_counts
 from dopcbf_gym.roads import three_section_road
 

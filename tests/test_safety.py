@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from dopcbf_gym.envs import GradedACCEnv
-from dopcbf_gym.layers import DISTURBANCE_LAYERS
+from dopcbf_gym.layer_sets import DISTURBANCE_LAYERS
 from dopcbf_gym.systems.acc import CBFGains
 from dopcbf_gym.wrappers import SafetyFilter
 

@@ -52,7 +52,8 @@ from dopcbf_gym.clf import clf_minimiser, clf_row
 from dopcbf_gym.filter import SOLVERS as NOMINAL_SOLVERS  # noqa: E402 (the one list)
 from dopcbf_gym.filter import Filter, FilterConfig
 from dopcbf_gym.interface import piecewise_accel_to_action
-from dopcbf_gym.layers import ESTIMATE_LAYERS, LAYERS
+from dopcbf_gym.layer_sets import ESTIMATE_LAYERS
+from dopcbf_gym.layers import LAYERS
 from dopcbf_gym.model import ACCModel, ArrayLike
 from dopcbf_gym.qp import make_osqp, project_1d, reset_osqp
 from dopcbf_gym.systems.acc import ACCSystem, CBFGains
@@ -153,7 +154,7 @@ class NominalController:
     speed and its own last command (right when nobody modifies the command). Pass
     ``d_hat_source`` (a callable returning ``d_hat`` [m/s^2]), e.g. the filter's observer,
     to use another estimate, or ``use_observer=False`` to assume ``d_hat = 0`` (the default
-    for the layers outside :data:`~dopcbf_gym.layers.ESTIMATE_LAYERS`, e.g. ``cbf`` and ``robust``,
+    for the layers outside :data:`~dopcbf_gym.layer_sets.ESTIMATE_LAYERS`, e.g. ``cbf`` and ``robust``,
     which have no disturbance knowledge). ``state_source`` (a callable returning ``(D, v, v_lead)``)
     replaces the float32 observation by exact measurements.
 
@@ -214,7 +215,7 @@ class NominalController:
         """The CLF-only nominal for a :class:`~dopcbf_gym.wrappers.SafetyFilter` of the ACC, wired to it.
 
         Reads the exact measurements of the filtered env and, for the layers that use the estimate
-        (:data:`~dopcbf_gym.layers.ESTIMATE_LAYERS`), the filter's ``d_hat``; the others get ``d_hat = 0``
+        (:data:`~dopcbf_gym.layer_sets.ESTIMATE_LAYERS`), the filter's ``d_hat``; the others get ``d_hat = 0``
         (no disturbance knowledge). The pair computes the paper's joint CLF-CBF-QP of the filter's layer.
         """
         iface = safety_filter.iface

@@ -17,7 +17,7 @@ from dopcbf_gym.commands._args import (
     prepare_out,
     removed_on_error,
 )
-from dopcbf_gym.layers import BASELINE_FIRST
+from dopcbf_gym.layer_sets import BASELINE_FIRST
 
 HELP = "DOp-CBF filter on highway-env traffic with a graded road: violations, collisions, jerk per agent"
 DOCS = "docs/highway.md"

@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 
 from dopcbf_gym.commands._args import nonnegative_int, positive_float, positive_int, prepare_out, removed_on_error
-from dopcbf_gym.layers import QUADROTOR_ORDER
+from dopcbf_gym.layer_sets import QUADROTOR_ORDER
 
 HELP = "the four safety layers on the planar quadrotor in wind: violations, time to goal, comfort"
 DOCS = "docs/systems.md"

@@ -36,7 +36,7 @@ from dopcbf_gym.io import (
     jsonable,
     read_jsonl,
 )
-from dopcbf_gym.layers import BASELINE_FIRST
+from dopcbf_gym.layer_sets import BASELINE_FIRST
 from dopcbf_gym.systems.acc import CBFGains
 
 SCENARIOS: dict[str, dict[str, Any]] = {

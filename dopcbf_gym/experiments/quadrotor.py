@@ -23,7 +23,8 @@ from dopcbf_gym import _validate as V
 from dopcbf_gym.agents.goal_pd import GoalPD
 from dopcbf_gym.envs.quadrotor import QuadrotorConfig
 from dopcbf_gym.io import atomic_save_figure, atomic_write_json, fingerprint, markdown_table
-from dopcbf_gym.layers import LAYERS, QUADROTOR_ORDER
+from dopcbf_gym.layer_sets import QUADROTOR_ORDER
+from dopcbf_gym.layers import LAYERS
 from dopcbf_gym.vector.quadrotor import BatchedQuadrotor
 
 #: a true barrier below this [m] counts as a violation (round-off is ~1e-12 m)

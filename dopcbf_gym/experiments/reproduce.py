@@ -34,7 +34,7 @@ from dopcbf_gym.io import (
     atomic_write_timeseries_csv,
     jsonable,
 )
-from dopcbf_gym.layers import PAPER_ORDER
+from dopcbf_gym.layer_sets import PAPER_ORDER
 from dopcbf_gym.metrics import distribution, improvement_pct, safety_counts
 from dopcbf_gym.roads import three_section_road
 from dopcbf_gym.systems.acc import CBFGains
