@@ -16,6 +16,7 @@ import pytest
 
 from dopcbf_gym import _compiling as C
 from dopcbf_gym._jit import compiled
+from dopcbf_gym.layers import LAYERS
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -137,7 +138,7 @@ def _interpreted_run(monkeypatch, make, actions, interpreted: bool) -> np.ndarra
         monkeypatch.undo()
 
 
-@pytest.mark.parametrize("layer", ["dopcbf", "docbf", "cbf", "robust", "none"])
+@pytest.mark.parametrize("layer", LAYERS)
 def test_interpreted_kernels_compute_the_compiled_floats(monkeypatch, layer):
     """Every kernel a path runs (the scalar env and wrapper, the vector env with its resets, the quadrotor's
     filter), interpreted and compiled: the same floats, bit for bit (so a switch in mid-run changes nothing)."""
