@@ -73,12 +73,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def run(args: argparse.Namespace) -> int:
-    from dopcbf_gym.rl_benchmark import BenchmarkConfig, run_benchmark
+def config(args: argparse.Namespace):
+    """The :class:`~dopcbf_gym.rl_benchmark.BenchmarkConfig` of the command line."""
+    from dopcbf_gym.rl_benchmark import BenchmarkConfig
 
-    if (args.ray or args.address) and not args.retrain:
-        raise ValueError("--ray and --address spread the training runs: they need --retrain")
-    cfg = BenchmarkConfig(
+    return BenchmarkConfig(
         tasks=tuple(args.task),
         roads=args.roads,
         seeds=None if args.seeds is None else tuple(args.seeds),
@@ -95,6 +94,21 @@ def run(args: argparse.Namespace) -> int:
         plots=not args.no_plots,
         docs=args.docs,
     )
+
+
+def docs_config(args: argparse.Namespace) -> dict:
+    """What makes the numbers of the command line's docs sections (:func:`dopcbf_gym.rl_benchmark.docs_config`)."""
+    from dopcbf_gym.rl_benchmark import docs_config
+
+    return docs_config(config(args))
+
+
+def run(args: argparse.Namespace) -> int:
+    from dopcbf_gym.rl_benchmark import run_benchmark
+
+    if (args.ray or args.address) and not args.retrain:
+        raise ValueError("--ray and --address spread the training runs: they need --retrain")
+    cfg = config(args)
     with removed_on_error(args.out, args.runs_dir):  # run_benchmark checks them before the work
         res = run_benchmark(cfg, progress=not args.no_progress)
     print(res["summary"])

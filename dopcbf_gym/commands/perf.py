@@ -53,6 +53,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def docs_config(args: argparse.Namespace) -> dict:
+    """What the measurement of the command line measures (not where it writes): the fingerprint of this is the
+    table's ``config`` (:mod:`dopcbf_gym.provenance`)."""
+    figures = list(dict.fromkeys(list(args.figures) + (["curves"] if args.curves else [])))
+    return {"figures": figures, "repeats": args.repeats, "quick": args.quick, "study_fn": args.study_fn,
+            "study_kwargs": args.study_kwargs}  # fmt: skip
+
+
 def run(args: argparse.Namespace) -> int:
     outputs = ([] if args.from_json else [args.out]) + ([args.table] if args.table else [])
     with removed_on_error(*(os.path.dirname(os.path.abspath(p)) for p in outputs)):
@@ -63,6 +71,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     from dopcbf_gym.perf import format_table, run_benchmarks, write_json_atomic
+    from dopcbf_gym.provenance import fingerprint_of, stamp_line
 
     if args.from_json:
         import json
@@ -88,12 +97,19 @@ def _run(args: argparse.Namespace) -> int:
             study=study,
             study_kwargs=study_kwargs,
         )
+        res["fingerprint"] = fingerprint_of("docs/vector-bench.md", docs_config(args))  # what made these numbers
         write_json_atomic(args.out, res)
         print(f"wrote {args.out}")
     table = format_table(res)
     print(table)
     if args.table:
+        import sys
+
         from dopcbf_gym.io import atomic_write_text
 
-        atomic_write_text(args.table, table + "\n")
+        # the fingerprint of the run that measured (with --from-json: the one its JSON recorded, if any)
+        fp = res.get("fingerprint")
+        if fp is None:
+            print(f"{args.from_json} records no fingerprint: {args.table} is written without one", file=sys.stderr)
+        atomic_write_text(args.table, ("" if fp is None else stamp_line(fp) + "\n") + table + "\n")
     return 0

@@ -48,16 +48,25 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--docs", default=None, help="also write the report's tables into this Markdown file between its markers")  # fmt: skip
 
 
-def run(args: argparse.Namespace) -> int:
-    from pathlib import Path
+def docs_config(args: argparse.Namespace):
+    """The :class:`~dopcbf_gym.stress.StressConfig` of the command line (its fingerprint is the docs block's
+    ``config``: :mod:`dopcbf_gym.provenance`)."""
+    from dopcbf_gym.stress import StressConfig
 
-    from dopcbf_gym.io import atomic_write_csv, atomic_write_text, replace_between_markers
-    from dopcbf_gym.stress import CELL_COLUMNS, StressConfig, report, run_stress
-
-    cfg = StressConfig(
+    return StressConfig(
         episodes=args.episodes, horizon_s=args.horizon, families=tuple(args.families), agents=tuple(args.agents),
         leaders=tuple(args.leaders), mismatches=tuple(args.mismatches), settings=tuple(args.settings), seed=args.seed,
     )  # fmt: skip
+
+
+def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from dopcbf_gym.io import atomic_write_csv, atomic_write_text
+    from dopcbf_gym.provenance import write_block
+    from dopcbf_gym.stress import CELL_COLUMNS, report, run_stress
+
+    cfg = docs_config(args)
     out = Path(args.out)
     print(
         f"stress: {cfg.n_episodes:,} episodes of {cfg.horizon_s:g} s in {len(cfg.jobs())} jobs -> {out}/",
@@ -72,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
         atomic_write_csv(out / "cells.csv", rows, CELL_COLUMNS)
     if args.docs:
         body = md.split("\n", 2)[2].replace("\n## ", "\n### ")  # under the page's own "## Stress suite"
-        replace_between_markers(args.docs, DOCS_START, DOCS_END, body)
+        write_block(args.docs, DOCS_START, DOCS_END, "stress-table", cfg, body)
     print(md)
     print(f"wrote report.md, cells.csv to {out}/ in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     return 0
