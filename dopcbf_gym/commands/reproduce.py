@@ -28,7 +28,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--quick",
         action="store_true",
-        help="smoke run: 20 roads, closed-form QP, no OSQP cross-check, dt check, conservatism or comfort study (< 1 min)",
+        help="smoke run: 20 roads, closed-form QP, no OSQP cross-check, dt check, conservatism or comfort study",
     )
     parser.add_argument(
         "--roads", type=positive_int, default=None, help="number of random roads (default: 1000; --quick: 20)"
