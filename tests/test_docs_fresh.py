@@ -175,3 +175,19 @@ def test_the_code_of_a_block_is_the_import_closure_of_its_generator():
     # the tasks (imported by name), what evaluates them, the package init; not the other commands, not this module
     assert {"rl_benchmark/acc.py", "rl_benchmark/quadrotor.py", "metrics.py", "stats.py", "__init__.py"} <= names
     assert "provenance.py" not in names and "commands/stress.py" not in names and "sweep/core.py" not in names
+
+
+def test_perf_table_carries_the_fingerprint_its_measurement_recorded(tmp_path):
+    """``dopcbf perf --from-json`` re-renders a run's table under that run's fingerprint, never today's."""
+    import json
+
+    from dopcbf_gym.cli import main
+
+    fp = {"code": "c" * 12, "config": "f" * 12, "inputs": "-", "version": "0.0.1"}
+    for recorded, first in ((fp, P.stamp_line(fp)), (None, None)):
+        res = {} if recorded is None else {"fingerprint": recorded}
+        (tmp_path / "perf.json").write_text(json.dumps(res))
+        table = tmp_path / "table.md"
+        assert main(["perf", "--from-json", str(tmp_path / "perf.json"), "--table", str(table)]) == 0
+        head = table.read_text().split("\n", 1)[0]
+        assert (P.parse_stamp(head) == recorded) and (first is None or head == first)
