@@ -24,7 +24,7 @@ from __future__ import annotations
 import ast
 import hashlib
 import re
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -283,7 +283,7 @@ def find_blocks(path: Path, root: Path) -> Iterator[Block]:
             )
 
 
-def changes(block: Block, expected: dict[str, str | None]) -> list[str]:
+def changes(block: Block, expected: Mapping[str, str | None]) -> list[str]:
     """What differs between ``block``'s recorded fingerprint and ``expected`` (a part that is ``None`` is not
     checked), as ``part recorded -> now``; ``["no fingerprint"]`` for an unstamped block."""
     if block.recorded is None:

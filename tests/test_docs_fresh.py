@@ -21,8 +21,6 @@ PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
 #: introduced them; the lead stamps them by running the command. An entry must go once its block is stamped.
 AWAITING_STAMP: dict[str, str] = {
     "scale-table": "a 100,000-road study",
-    "conservatism-table": "the full `dopcbf reproduce`",
-    "comfort-table": "the full `dopcbf reproduce`",
     "docs/vector-bench.md": "the full `dopcbf perf` (5 repeats of every figure)",
 }
 #: whole generated files that are copied into docs/ by hand, not written there by a command (no fingerprint)
