@@ -80,6 +80,11 @@ def test_generated_block_is_current(block):
     assert problem is None, problem
 
 
+def test_the_docs_list_every_generating_command():
+    text = (ROOT / "docs" / "architecture.md").read_text()
+    assert all(f"\n{g.command}\n" in text for g in P.GENERATORS.values())
+
+
 def test_awaiting_list_holds_only_unstamped_blocks():
     stamped = {b.name for b in blocks() if b.recorded is not None}
     assert not stamped & set(AWAITING_STAMP), (
