@@ -380,17 +380,11 @@ def aggregate(summaries: Iterable[Mapping[str, Any]]) -> dict[str, float]:
         out["time_to_goal_s"] = _nanmedian([r["time_to_goal_s"] for r in rows])
     if all("headway_median_s" in r for r in rows):
         hw_steps = sum(r["headway_steps"] for r in rows)
-        out.update(
-            {
-                "headway_median_s": _nanmedian([r["headway_median_s"] for r in rows]),
-                "headway_under_1s_share": sum(
-                    r["headway_under_1s_share"] * r["headway_steps"] for r in rows if r["headway_steps"]
-                )
-                / max(hw_steps, 1),
-                "min_ttc_s": float(np.min([r["min_ttc_s"] for r in rows])),
-                "speed_ratio_to_leader": _nanmean([r["speed_ratio_to_leader"] for r in rows]),
-            }
-        )
+        under_1s = sum(r["headway_under_1s_share"] * r["headway_steps"] for r in rows if r["headway_steps"])
+        out["headway_median_s"] = _nanmedian([r["headway_median_s"] for r in rows])
+        out["headway_under_1s_share"] = under_1s / max(hw_steps, 1)
+        out["min_ttc_s"] = float(np.min([r["min_ttc_s"] for r in rows]))
+        out["speed_ratio_to_leader"] = _nanmean([r["speed_ratio_to_leader"] for r in rows])
     if all("cut_ins" in r for r in rows):
         out.update(
             {
