@@ -57,24 +57,24 @@ class Generator:
 
 _BENCHMARK = Generator(
     "dopcbf benchmark --docs docs/rl.md",
-    # the whole benchmark package (its tasks are imported by name) and the command that configures it
-    ("dopcbf_gym.rl_benchmark", "dopcbf_gym.commands.benchmark"),
+    # the whole benchmark package (its tasks are imported by name); the command's options are the config
+    ("dopcbf_gym.rl_benchmark",),
     ("data/policies",),  # the shipped policies it evaluates
 )
-_REPRODUCE = Generator("dopcbf reproduce --docs docs/safety.md", ("dopcbf_gym.commands.reproduce",))
+_REPRODUCE = Generator("dopcbf reproduce --docs docs/safety.md", ("dopcbf_gym.experiments.reproduce",))
 #: every kind of generated block, by its marker name (a whole generated file: by its path in the repository)
 GENERATORS: dict[str, Generator] = {
     "benchmark:summary": _BENCHMARK,
     "benchmark:acc": _BENCHMARK,
     "benchmark:quadrotor": _BENCHMARK,
-    "stress-table": Generator("dopcbf stress --docs docs/safety.md", ("dopcbf_gym.commands.stress",)),
+    "stress-table": Generator("dopcbf stress --docs docs/safety.md", ("dopcbf_gym.stress",)),
     "conservatism-table": _REPRODUCE,
     "comfort-table": _REPRODUCE,
     "scale-table": Generator(
-        "dopcbf reproduce --study-roads 100000 --docs docs/reproduction.md", ("dopcbf_gym.commands.reproduce",)
+        "dopcbf reproduce --study-roads 100000 --docs docs/reproduction.md", ("dopcbf_gym.experiments.scale",)
     ),
-    "quadrotor-study": Generator("dopcbf quadrotor --docs docs/systems.md", ("dopcbf_gym.commands.quadrotor",)),
-    "docs/vector-bench.md": Generator("dopcbf perf --table docs/vector-bench.md", ("dopcbf_gym.commands.perf",)),
+    "quadrotor-study": Generator("dopcbf quadrotor --docs docs/systems.md", ("dopcbf_gym.experiments.quadrotor",)),
+    "docs/vector-bench.md": Generator("dopcbf perf --table docs/vector-bench.md", ("dopcbf_gym.perf",)),
 }
 
 STAMP = re.compile(r"^<!-- fingerprint: (?P<fields>[^()>]*?)(?: \((?P<info>[^)]*)\))? -->$", re.M)
