@@ -200,16 +200,22 @@ def _compile_elsewhere(jobs: list[tuple[Any, dict[str, Any], tuple[Any, ...]]], 
     if folder is None:
         return "no disk cache"
     _BACKGROUND.processes += 1
-    spec = [(fn.__module__, os.path.abspath(fn.__code__.co_filename), fn.__qualname__, bool(opts.get("parallel")), sig)
-            for fn, opts, sig in jobs]  # fmt: skip
+    spec = [
+        (fn.__module__, os.path.abspath(fn.__code__.co_filename), fn.__qualname__, bool(opts.get("parallel")), sig)
+        for fn, opts, sig in jobs
+    ]
     try:
         with tempfile.NamedTemporaryFile("wb", dir=folder, prefix="jobs-", suffix=".pkl", delete=False) as fh:
             pickle.dump(spec, fh)
         env = {**os.environ, "DOPCBF_JIT": "eager", "DOPCBF_CACHE_DIR": str(folder.parent)}  # this process's cache
         done = subprocess.run(
-            [sys.executable, "-m", "dopcbf_gym._compile_worker", fh.name], env=env, capture_output=True, text=True,
-            start_new_session=True, check=False,
-        )  # fmt: skip
+            [sys.executable, "-m", "dopcbf_gym._compile_worker", fh.name],
+            env=env,
+            capture_output=True,
+            text=True,
+            start_new_session=True,
+            check=False,
+        )
     except OSError as exc:
         return f"{type(exc).__name__}: {exc}"
     if done.returncode != 0:

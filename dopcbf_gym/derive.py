@@ -194,9 +194,27 @@ def _derive(cls: type[DisturbedSystem]) -> Derivation:
 
     rows = {spec.name: tuple(_row(spec, bar, x, d, ds, db, F, G1, G2, LG) for bar in barriers) for spec in LAYER_SPECS}
     der = Derivation(
-        cls, x, u, d, ds, db, k, runtime, F, G1, G2, p, L, LG, not (LG.free_symbols & set(x)), omega, at_rest,
-        emergency, tuple(names), rows,
-    )  # fmt: skip
+        cls,
+        x,
+        u,
+        d,
+        ds,
+        db,
+        k,
+        runtime,
+        F,
+        G1,
+        G2,
+        p,
+        L,
+        LG,
+        not (LG.free_symbols & set(x)),
+        omega,
+        at_rest,
+        emergency,
+        tuple(names),
+        rows,
+    )
     _validate_numerically(der, system)
     return der
 
@@ -272,8 +290,13 @@ def _validate_numerically(der: Derivation, system: DisturbedSystem, samples: int
         return evaluator(exprs)(d_sat)
 
     with np.errstate(all="ignore"):
-        parts = {"f": list(der.F), "g1": list(der.G1), "g2": list(der.G2), "observer": list(der.p),
-                 "omega": [der.omega]}  # fmt: skip
+        parts = {
+            "f": list(der.F),
+            "g1": list(der.G1),
+            "g2": list(der.G2),
+            "observer": list(der.p),
+            "omega": [der.omega],
+        }
         for what, exprs in parts.items():
             val = evaluate(exprs)
             bad = ~np.all(np.isfinite(val), axis=1)

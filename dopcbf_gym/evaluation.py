@@ -151,8 +151,9 @@ def evaluate_batched(
             d["intervened"] = np.zeros(L, dtype=bool)
             d["feasible"] = np.ones(L, dtype=bool)
         d["solve_time"] = np.full(L, math.nan)
-        traj = Trajectory(dt, v_ref, d, collided=bool(collided[i]), terminated=bool(collided[i]),
-                          truncated=bool(truncated_rows[i]))  # fmt: skip
+        traj = Trajectory(
+            dt, v_ref, d, collided=bool(collided[i]), terminated=bool(collided[i]), truncated=bool(truncated_rows[i])
+        )
         s = summarize(traj, warmup_s=warmup_s, sections=sections)
         s["episode_seed"] = seed
         s["leader"] = venv._envs[i].plan.kind
@@ -167,15 +168,31 @@ def _record(cols: dict[str, list[np.ndarray]], eng, res, filtered: bool) -> None
     """Append one engine step (the quantities :class:`~dopcbf_gym.rollout.Trajectory` holds)."""
     n = eng.n
     nan = np.full(n, math.nan)
-    for k, x in (("t", eng.t), ("s", eng.s), ("D", eng.D), ("v", eng.v), ("v_lead", eng.v_lead), ("u", res.u),
-                 ("theta", res.theta), ("d", eng.plant.disturbance(res.theta)), ("h_true", res.h_true),
-                 ("reward", res.reward), ("cost", (res.h_true < 0.0).astype(float))):  # fmt: skip
+    for k, x in (
+        ("t", eng.t),
+        ("s", eng.s),
+        ("D", eng.D),
+        ("v", eng.v),
+        ("v_lead", eng.v_lead),
+        ("u", res.u),
+        ("theta", res.theta),
+        ("d", eng.plant.disturbance(res.theta)),
+        ("h_true", res.h_true),
+        ("reward", res.reward),
+        ("cost", (res.h_true < 0.0).astype(float)),
+    ):
         cols[k].append(x)
     if filtered:
         cols["u_agent"].append(res.u_agent)
         cols["u"][-1] = res.u_filter  # the filter's solution, as info["safety_filter"]["u_applied"]
-        for k, x in (("theta_hat", eng.theta_hat), ("d_hat", eng.d_hat), ("h", res.h), ("iota", res.iota),
-                     ("intervened", res.intervened), ("feasible", res.feasible)):  # fmt: skip
+        for k, x in (
+            ("theta_hat", eng.theta_hat),
+            ("d_hat", eng.d_hat),
+            ("h", res.h),
+            ("iota", res.iota),
+            ("intervened", res.intervened),
+            ("feasible", res.feasible),
+        ):
             cols[k].append(x)
     else:
         cols["u_agent"].append(res.u)

@@ -47,6 +47,11 @@ BASELINE_FIRST = ordered("none", among=LAYERS)
 
 
 __all__ = [
-    "BASELINE_FIRST", "DISTURBANCE_LAYERS", "ESTIMATE_LAYERS", "PAPER_LAYERS", "PAPER_ORDER", "QUADROTOR_ORDER",
+    "BASELINE_FIRST",
+    "DISTURBANCE_LAYERS",
+    "ESTIMATE_LAYERS",
+    "PAPER_LAYERS",
+    "PAPER_ORDER",
+    "QUADROTOR_ORDER",
     "ordered",
-]  # fmt: skip
+]

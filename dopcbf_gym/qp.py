@@ -34,9 +34,21 @@ def make_osqp(P, q, A, l, u, eps: float = 1e-10, max_iter: int = 4000):
 
     solver = osqp.OSQP()
     solver.setup(
-        P, q, A, l, u, verbose=False, eps_abs=eps, eps_rel=eps, eps_prim_inf=1e-9, eps_dual_inf=1e-9,
-        polishing=False, warm_starting=True, max_iter=max_iter, rho=OSQP_RHO0,
-    )  # fmt: skip
+        P,
+        q,
+        A,
+        l,
+        u,
+        verbose=False,
+        eps_abs=eps,
+        eps_rel=eps,
+        eps_prim_inf=1e-9,
+        eps_dual_inf=1e-9,
+        polishing=False,
+        warm_starting=True,
+        max_iter=max_iter,
+        rho=OSQP_RHO0,
+    )
     return solver
 
 

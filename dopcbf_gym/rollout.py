@@ -16,9 +16,26 @@ from typing import Any
 import numpy as np
 
 FIELDS = (
-    "t", "s", "D", "v", "v_lead", "u", "u_agent", "theta", "d", "theta_hat", "d_hat", "h", "h_true",
-    "iota", "intervened", "feasible", "reward", "cost", "solve_time",
-)  # fmt: skip
+    "t",
+    "s",
+    "D",
+    "v",
+    "v_lead",
+    "u",
+    "u_agent",
+    "theta",
+    "d",
+    "theta_hat",
+    "d_hat",
+    "h",
+    "h_true",
+    "iota",
+    "intervened",
+    "feasible",
+    "reward",
+    "cost",
+    "solve_time",
+)
 
 
 # columns copied from the env's info, and (with a filter) from info["safety_filter"]

@@ -249,8 +249,10 @@ class DisturbedSystem:
         for i, (a, b) in enumerate(zip(lo, hi, strict=True)):
             if not a < b:
                 raise ValueError(f"{type(self).__name__}: input {self.inputs[i]!r} needs lo < hi, got {a!r}, {b!r}")
-        db = tuple(V.positive(f"disturbance bound of {self.disturbances[i]!r}", b)
-                   for i, b in enumerate(self.disturbance_bound(k)))  # fmt: skip
+        db = tuple(
+            V.positive(f"disturbance bound of {self.disturbances[i]!r}", b)
+            for i, b in enumerate(self.disturbance_bound(k))
+        )
         if len(db) != self.l:
             raise ValueError(f"{type(self).__name__}.disturbance_bound must give {self.l} values")
         slo, shi = (tuple(float(b) for b in side) for side in self.state_bounds(k))

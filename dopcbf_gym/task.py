@@ -44,8 +44,24 @@ def headway_term(D, v, mode_s: float, sigma: float):
 
 
 @jitable
-def reward_value(D, v, u, u_prev, dt, collided, v_ref, w_eff, speed_scale, headway_mode_s, headway_sigma,
-                 free_headway_s, w_jerk, jerk_scale, w_coll, alive) -> RewardTerms:  # fmt: skip
+def reward_value(
+    D,
+    v,
+    u,
+    u_prev,
+    dt,
+    collided,
+    v_ref,
+    w_eff,
+    speed_scale,
+    headway_mode_s,
+    headway_sigma,
+    free_headway_s,
+    w_jerk,
+    jerk_scale,
+    w_coll,
+    alive,
+) -> RewardTerms:
     """The reward's formula (:func:`reward_terms` with the weights spelt out); ``headway_mode_s``
     is NaN for "no headway term", and ``free_headway_s`` is resolved (``2 headway_mode_s`` by default)."""
     ev = (v - v_ref) / speed_scale
@@ -61,8 +77,9 @@ def reward_value(D, v, u, u_prev, dt, collided, v_ref, w_eff, speed_scale, headw
     jerk_term = -w_jerk * j * j
     collision_term = -w_coll * collided
     alive_term = alive + 0.0 * efficiency
-    return RewardTerms(alive_term + efficiency + jerk_term + collision_term, efficiency, jerk_term, collision_term,
-                       alive_term)  # fmt: skip
+    return RewardTerms(
+        alive_term + efficiency + jerk_term + collision_term, efficiency, jerk_term, collision_term, alive_term
+    )
 
 
 @jitable
@@ -96,11 +113,26 @@ def reward_weights(w) -> tuple[float, ...]:
         raise ValueError("reward_terms needs a resolved RewardConfig (call RewardConfig.resolve(u_min, u_max, dt))")
     m = math.nan if w.headway_mode_s is None else float(w.headway_mode_s)
     free = math.nan if w.headway_mode_s is None else (2.0 * m if w.free_headway_s is None else w.free_headway_s)
-    return (float(w.efficiency), float(w.speed_scale), m, float(w.headway_sigma), float(free), float(w.jerk),
-            float(w.jerk_scale), float(w.collision), float(w.alive))  # fmt: skip
+    return (
+        float(w.efficiency),
+        float(w.speed_scale),
+        m,
+        float(w.headway_sigma),
+        float(free),
+        float(w.jerk),
+        float(w.jerk_scale),
+        float(w.collision),
+        float(w.alive),
+    )
 
 
 __all__ = [
-    "SWITCH_TOL_S", "RewardTerms", "headway_term", "leader_speed_limit", "reward_value", "reward_weights",
-    "true_barrier", "true_barrier_value",
-]  # fmt: skip
+    "SWITCH_TOL_S",
+    "RewardTerms",
+    "headway_term",
+    "leader_speed_limit",
+    "reward_value",
+    "reward_weights",
+    "true_barrier",
+    "true_barrier_value",
+]

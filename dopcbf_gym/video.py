@@ -22,8 +22,13 @@ from dopcbf_gym import _validate as V
 from dopcbf_gym.layers import LAYERS
 
 #: what each layer's caption calls it
-LAYER_NAMES = {"none": "unshielded: no safety filter", "dopcbf": "shielded: DOp-CBF", "docbf": "shielded: DO-CBF",
-               "cbf": "shielded: regular CBF (ignores the grade)", "robust": "shielded: robust worst case"}  # fmt: skip
+LAYER_NAMES = {
+    "none": "unshielded: no safety filter",
+    "dopcbf": "shielded: DOp-CBF",
+    "docbf": "shielded: DO-CBF",
+    "cbf": "shielded: regular CBF (ignores the grade)",
+    "robust": "shielded: robust worst case",
+}
 CAPTION_PX = 30
 
 
@@ -65,8 +70,10 @@ def record_comparison(
         raise ValueError("layers must name at least one safety layer")
     V.positive("seconds", seconds)
     writer_cls = _writer()
-    envs = [make_env(layer, gains=gains, monitor=False, render_mode="rgb_array", **dict(env_kwargs or {}))
-            for layer in layers]  # fmt: skip
+    envs = [
+        make_env(layer, gains=gains, monitor=False, render_mode="rgb_array", **dict(env_kwargs or {}))
+        for layer in layers
+    ]
     fps = float(envs[0].unwrapped.metadata["render_fps"])
     steps = min(int(round(seconds * fps)), MAX_EPISODE_STEPS)
     obs = [env.reset(seed=int(seed))[0] for env in envs]
@@ -92,8 +99,11 @@ def record_comparison(
                         ep["interventions"] += int(info["safety_filter"]["intervened"] and layers[i] != "none")
                         done[i] = bool(terminated or truncated)
                         last[i] = _frame(env)
-                out.append(np.concatenate([part for cap, frame in zip(captions, last, strict=True)
-                                           for part in (cap, frame)], axis=0))  # fmt: skip
+                out.append(
+                    np.concatenate(
+                        [part for cap, frame in zip(captions, last, strict=True) for part in (cap, frame)], axis=0
+                    )
+                )
                 frames += 1
                 if all(done):
                     break
@@ -122,8 +132,9 @@ def _writer() -> Any:
 
     class Writer:
         def __init__(self, path: str, fps: float) -> None:
-            self._w = imageio.get_writer(path, format="FFMPEG", fps=fps, codec="libx264", quality=7,
-                                         macro_block_size=2, pixelformat="yuv420p")  # fmt: skip
+            self._w = imageio.get_writer(
+                path, format="FFMPEG", fps=fps, codec="libx264", quality=7, macro_block_size=2, pixelformat="yuv420p"
+            )
 
         def __enter__(self) -> Writer:
             return self

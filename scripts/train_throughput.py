@@ -33,9 +33,15 @@ def main(argv=None) -> int:
         for rep in range(args.repeats):
             for f in args.filters:
                 res = rl.train(
-                    layer=f, seed=0, timesteps=args.timesteps, run_dir=Path(tmp) / f"{f}_{rep}",
-                    engine=args.engine, progress_bar=False, tensorboard=False, checkpoint_freq=10**9,
-                )  # fmt: skip
+                    layer=f,
+                    seed=0,
+                    timesteps=args.timesteps,
+                    run_dir=Path(tmp) / f"{f}_{rep}",
+                    engine=args.engine,
+                    progress_bar=False,
+                    tensorboard=False,
+                    checkpoint_freq=10**9,
+                )
                 fps[f].append(res.steps_per_s)
                 print(f"repeat {rep} {f:7s} {res.steps_per_s:8.0f} env steps/s", flush=True)
     med = {f: statistics.median(v) for f, v in fps.items()}

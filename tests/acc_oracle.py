@@ -62,10 +62,16 @@ def more_restrictive(t1: BarrierTerms, t2: BarrierTerms) -> BarrierTerms:
 def select_terms(c, t1: BarrierTerms, t2: BarrierTerms) -> BarrierTerms:
     """``t1`` where ``c`` else ``t2``, field by field."""
     return BarrierTerms(
-        where(c, t1.h, t2.h), where(c, t1.dh_dD, t2.dh_dD), where(c, t1.dh_dv, t2.dh_dv),
-        where(c, t1.delta, t2.delta), where(c, t1.ddelta_dd, t2.ddelta_dd), where(c, t1.iota, t2.iota),
-        where(c, t1.d_used, t2.d_used), where(c, t1.a, t2.a), where(c, t1.b, t2.b),
-    )  # fmt: skip
+        where(c, t1.h, t2.h),
+        where(c, t1.dh_dD, t2.dh_dD),
+        where(c, t1.dh_dv, t2.dh_dv),
+        where(c, t1.delta, t2.delta),
+        where(c, t1.ddelta_dd, t2.ddelta_dd),
+        where(c, t1.iota, t2.iota),
+        where(c, t1.d_used, t2.d_used),
+        where(c, t1.a, t2.a),
+        where(c, t1.b, t2.b),
+    )
 
 
 #: the layers' codes in the compiled kernel (:func:`barrier_row`'s ``kind``)
@@ -74,9 +80,24 @@ _CBF, _DOCBF, _DOPCBF, _ROBUST = 0, 1, 2, 3
 
 
 @jitable
-def barrier_row(kind: int, D, v, v_lead, d_hat, reaction_time: float, mu_g: float, d_max: float,
-                drag_per_mass: float, alpha: float, sigma: float, nu: float, alpha_d: float, omega: float,
-                g_kappa: float, observer_gain: float) -> BarrierTerms:  # fmt: skip
+def barrier_row(
+    kind: int,
+    D,
+    v,
+    v_lead,
+    d_hat,
+    reaction_time: float,
+    mu_g: float,
+    d_max: float,
+    drag_per_mass: float,
+    alpha: float,
+    sigma: float,
+    nu: float,
+    alpha_d: float,
+    omega: float,
+    g_kappa: float,
+    observer_gain: float,
+) -> BarrierTerms:
     """One ACC barrier's terms (``kind``: :data:`KIND_CODES`) at ``(D, v, v_lead)`` and ``d_hat``.
 
     ``mu_g = mu g``, ``d_max = g sin(theta_max)`` [m/s^2], ``drag_per_mass = c / M``; the gains as
@@ -151,8 +172,19 @@ def observer_omega(omega: float, g_kappa: float, v_prev, v_new):
 
 
 @jitable
-def observer_advance(z, e_bound, v_prev, v_new, u, dt: float, drag_per_mass: float, gain: float, gain_d: float,
-                     omega: float, g_kappa: float):  # fmt: skip
+def observer_advance(
+    z,
+    e_bound,
+    v_prev,
+    v_new,
+    u,
+    dt: float,
+    drag_per_mass: float,
+    gain: float,
+    gain_d: float,
+    omega: float,
+    g_kappa: float,
+):
     """One period of :class:`RoadGradeObserver`: the estimate (:func:`observer_update`) and its error
     bound (:func:`error_bound_step` with :func:`observer_omega`). Returns ``(z, d_hat, e_bound)``."""
     z_new, d_hat = observer_update(z, v_prev, v_new, u, gain_d, dt, drag_per_mass)
@@ -182,8 +214,19 @@ RATE_REL_TOL, RATE_ABS_TOL, GRADE_ABS_TOL, EXCESS_TOL = 0.05, 0.05, 0.02, 0.02
 
 
 @jitable
-def monitor_update(state: MonitorState, v_prev, v_new, u, dt: float, drag_per_mass: float, rho: float,
-                   d_max: float, g_kappa: float, v_min: float, v_max: float) -> tuple[MonitorState, MonitorFlags]:  # fmt: skip
+def monitor_update(
+    state: MonitorState,
+    v_prev,
+    v_new,
+    u,
+    dt: float,
+    drag_per_mass: float,
+    rho: float,
+    d_max: float,
+    g_kappa: float,
+    v_min: float,
+    v_max: float,
+) -> tuple[MonitorState, MonitorFlags]:
     """One period of :class:`EnvelopeMonitor` (its formula; floats or rows): ``rho = exp(-l dt)``,
     ``d_max = g sin(theta_max)`` [m/s^2], ``g_kappa = g kappa_max`` and the envelope's speed range."""
     d_meas = (v_new - v_prev) / dt - u - 0.5 * (drag_accel(v_prev, drag_per_mass) + drag_accel(v_new, drag_per_mass))
@@ -202,17 +245,66 @@ def monitor_update(state: MonitorState, v_prev, v_new, u, dt: float, drag_per_ma
 
 
 @jitable
-def filter_terms(kind: int, fallback_kind: int, hold, D, v, v_lead, d_hat, reaction_time: float, mu_g: float,
-                 d_max: float, drag_per_mass: float, alpha: float, sigma: float, nu: float, alpha_d: float,
-                 omega: float, g_kappa: float, observer_gain: float):  # fmt: skip
+def filter_terms(
+    kind: int,
+    fallback_kind: int,
+    hold,
+    D,
+    v,
+    v_lead,
+    d_hat,
+    reaction_time: float,
+    mu_g: float,
+    d_max: float,
+    drag_per_mass: float,
+    alpha: float,
+    sigma: float,
+    nu: float,
+    alpha_d: float,
+    omega: float,
+    g_kappa: float,
+    observer_gain: float,
+):
     """The row the projection uses: the layer's barrier (``kind``: :data:`KIND_CODES`), and where
     ``hold`` is False and a fallback is set (``fallback_kind >= 0``), the tighter of it and the
     fallback's (:func:`more_restrictive`). Returns ``(terms, fallback_active)``."""
-    t = barrier_row(kind, D, v, v_lead, d_hat, reaction_time, mu_g, d_max, drag_per_mass, alpha, sigma, nu,
-                    alpha_d, omega, g_kappa, observer_gain)  # fmt: skip
+    t = barrier_row(
+        kind,
+        D,
+        v,
+        v_lead,
+        d_hat,
+        reaction_time,
+        mu_g,
+        d_max,
+        drag_per_mass,
+        alpha,
+        sigma,
+        nu,
+        alpha_d,
+        omega,
+        g_kappa,
+        observer_gain,
+    )
     fb = (fallback_kind >= 0) & logical_not(hold)
     if fallback_kind >= 0:
-        t2 = barrier_row(fallback_kind, D, v, v_lead, d_hat, reaction_time, mu_g, d_max, drag_per_mass, alpha,
-                         sigma, nu, alpha_d, omega, g_kappa, observer_gain)  # fmt: skip
+        t2 = barrier_row(
+            fallback_kind,
+            D,
+            v,
+            v_lead,
+            d_hat,
+            reaction_time,
+            mu_g,
+            d_max,
+            drag_per_mass,
+            alpha,
+            sigma,
+            nu,
+            alpha_d,
+            omega,
+            g_kappa,
+            observer_gain,
+        )
         t = select_terms(fb, more_restrictive(t, t2), t)
     return t, fb

@@ -12,8 +12,9 @@ from dopcbf_gym.cli import build_parser, main
 
 
 def test_expected_errors_are_one_line_without_traceback(capsys, tmp_path):
-    code = main(["benchmark", "--rows", "ppo_none", "--policies", str(tmp_path), "--out", str(tmp_path / "o"),
-                 "--no-progress"])  # fmt: skip
+    code = main(
+        ["benchmark", "--rows", "ppo_none", "--policies", str(tmp_path), "--out", str(tmp_path / "o"), "--no-progress"]
+    )
     err = capsys.readouterr().err
     assert code == 2
     assert err.startswith("dopcbf benchmark: error: policies missing") and "Traceback" not in err
@@ -50,7 +51,7 @@ def test_eval_command_reports_a_run_with_the_benchmark_metrics(tmp_path, capsys)
     direct = metrics.aggregate(
         evaluate_batched(
             rl.load_policy(run), rl.heldout_roads(3), "dopcbf", env_kwargs={"leader": "braking"}, gains=FILTER_GAINS
-        )  # fmt: skip
+        )
     )
     assert res["scenarios"]["braking"]["mean_return"] == direct["mean_return"]
     assert "| braking |" in capsys.readouterr().out
@@ -229,11 +230,13 @@ def test_a_hyperparameter_of_the_wrong_type_is_named_with_the_type_it_needs(tmp_
         == "dopcbf train: error: hyperparameter 'n_steps' must be an int, got 'abc' (str) (--debug shows the traceback)"
     )
     assert not run.exists()
-    for overrides, match in (({"learning_rate": "fast"}, "'learning_rate' must be a number or a schedule"),
-                             ({"gamma": True}, "'gamma' must be a number, got True"),
-                             ({"policy_kwargs": [64]}, "'policy_kwargs' must be a mapping or null"),
-                             ({"n_envs": 2.5}, "'n_envs' must be an int, got 2.5"),
-                             ({"normalize": "yes please"}, "'normalize' must be a bool")):  # fmt: skip
+    for overrides, match in (
+        ({"learning_rate": "fast"}, "'learning_rate' must be a number or a schedule"),
+        ({"gamma": True}, "'gamma' must be a number, got True"),
+        ({"policy_kwargs": [64]}, "'policy_kwargs' must be a mapping or null"),
+        ({"n_envs": 2.5}, "'n_envs' must be an int, got 2.5"),
+        ({"normalize": "yes please"}, "'normalize' must be a bool"),
+    ):
         with pytest.raises(TypeError, match=match):
             rl.TrainConfig.resolve(overrides=overrides)
     bad = tmp_path / "hp.yml"

@@ -56,9 +56,13 @@ def _env(cache: Path, **extra: str) -> dict[str, str]:
 
 def _start(cache: Path, prefix: list[str] | None = None, extra: dict[str, str] | None = None) -> subprocess.Popen:
     return subprocess.Popen(
-        [*(prefix or []), sys.executable, "-c", _CHILD], env=_env(cache, **(extra or {})), stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE, text=True, cwd=tempfile.gettempdir(),
-    )  # fmt: skip
+        [*(prefix or []), sys.executable, "-c", _CHILD],
+        env=_env(cache, **(extra or {})),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=tempfile.gettempdir(),
+    )
 
 
 def _result(proc: subprocess.Popen) -> dict:
@@ -219,8 +223,14 @@ def test_compiled_caches_a_function_of_any_file_in_the_cache_folder_only(tmp_pat
     cache = tmp_path / "cache"
 
     def child() -> dict:
-        done = subprocess.run([sys.executable, "-c", _MODULE_CHILD, str(src)], env=_env(cache), capture_output=True,
-                              text=True, cwd=tmp_path, timeout=300)  # fmt: skip
+        done = subprocess.run(
+            [sys.executable, "-c", _MODULE_CHILD, str(src)],
+            env=_env(cache),
+            capture_output=True,
+            text=True,
+            cwd=tmp_path,
+            timeout=300,
+        )
         assert done.returncode == 0, done.stderr[-3000:]
         return json.loads(done.stdout.strip().splitlines()[-1])
 

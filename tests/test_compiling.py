@@ -148,15 +148,27 @@ def test_interpreted_kernels_compute_the_compiled_floats(monkeypatch, layer):
 
     rng = np.random.default_rng(1)
     cases = {
-        "scalar ACC": (lambda: gym.make("dopcbf_gym/GradedACCShielded-v0", leader="mixed", layer=layer),
-                       rng.uniform(-1, 1, (150, 1)).astype(np.float32)),
-        "vector ACC": (lambda: gym.make_vec("dopcbf_gym/GradedACC-v0", num_envs=8, leader="braking", layer=layer,
-                                            vectorization_mode="vector_entry_point", max_episode_steps=40),
-                       rng.uniform(-1, 1, (100, 8, 1)).astype(np.float32)),
-    }  # fmt: skip
+        "scalar ACC": (
+            lambda: gym.make("dopcbf_gym/GradedACCShielded-v0", leader="mixed", layer=layer),
+            rng.uniform(-1, 1, (150, 1)).astype(np.float32),
+        ),
+        "vector ACC": (
+            lambda: gym.make_vec(
+                "dopcbf_gym/GradedACC-v0",
+                num_envs=8,
+                leader="braking",
+                layer=layer,
+                vectorization_mode="vector_entry_point",
+                max_episode_steps=40,
+            ),
+            rng.uniform(-1, 1, (100, 8, 1)).astype(np.float32),
+        ),
+    }
     if layer != "none":
-        cases["quadrotor"] = (lambda: gym.make("dopcbf_gym/QuadrotorWindShielded-v0", layer=layer),
-                              rng.uniform(-1, 1, (100, 2)).astype(np.float32))  # fmt: skip
+        cases["quadrotor"] = (
+            lambda: gym.make("dopcbf_gym/QuadrotorWindShielded-v0", layer=layer),
+            rng.uniform(-1, 1, (100, 2)).astype(np.float32),
+        )
     for name, (make, actions) in cases.items():
         compiled_run = _interpreted_run(monkeypatch, make, actions, interpreted=False)
         interpreted_run = _interpreted_run(monkeypatch, make, actions, interpreted=True)
@@ -175,8 +187,12 @@ def test_no_compiled_formula_squares_with_pow():
     found = []
     for path in files:
         for node in ast.walk(ast.parse(path.read_text())):
-            if (isinstance(node, ast.BinOp) and isinstance(node.op, ast.Pow) and isinstance(node.right, ast.Constant)
-                    and node.right.value == 2):  # fmt: skip
+            if (
+                isinstance(node, ast.BinOp)
+                and isinstance(node.op, ast.Pow)
+                and isinstance(node.right, ast.Constant)
+                and node.right.value == 2
+            ):
                 found.append(f"{path.relative_to(ROOT)}:{node.lineno}")
     assert not found, "write x * x, not x ** 2: " + ", ".join(found)
 

@@ -74,8 +74,10 @@ def test_every_generated_block_is_registered_and_names_its_command():
 @pytest.mark.parametrize("block", blocks(), ids=lambda b: f"{b.where} {b.name}")
 def test_generated_block_is_current(block):
     if block.recorded is None and block.name in AWAITING_STAMP:
-        pytest.skip(f"{block.name} awaits its first stamp ({AWAITING_STAMP[block.name]}): run "
-                    f"`{P.GENERATORS[block.name].command}`")  # fmt: skip
+        pytest.skip(
+            f"{block.name} awaits its first stamp ({AWAITING_STAMP[block.name]}): run "
+            f"`{P.GENERATORS[block.name].command}`"
+        )
     problem = problems(block)
     assert problem is None, problem
 

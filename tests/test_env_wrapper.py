@@ -373,13 +373,15 @@ def test_the_frame_names_every_number_and_marks_interventions_violations_and_col
     calm.step(np.zeros(1, np.float32))
     texts = _texts(frame_figure(calm))
     assert_every_number_is_named(texts)
-    assert any(t.startswith("safe: h_true") for t in texts) and not any("COLLISION" in t or "VIOLATION" in t
-                                                                        for t in texts)  # fmt: skip
+    assert any(t.startswith("safe: h_true") for t in texts) and not any(
+        "COLLISION" in t or "VIOLATION" in t for t in texts
+    )
     assert red_border(calm.render()) < 0.1
 
 
-@pytest.mark.parametrize("env_id", ["dopcbf_gym/GradedACC-v0", "dopcbf_gym/GradedACCShielded-v0",
-                                    "dopcbf_gym/QuadrotorWind-v0"])  # fmt: skip
+@pytest.mark.parametrize(
+    "env_id", ["dopcbf_gym/GradedACC-v0", "dopcbf_gym/GradedACCShielded-v0", "dopcbf_gym/QuadrotorWind-v0"]
+)
 def test_render_mode_human_draws_in_reset_and_step_without_a_wrapper(env_id, monkeypatch):
     monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")  # headless on purpose: no warning
     env = gym.make(env_id, render_mode="human")

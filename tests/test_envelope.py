@@ -196,9 +196,12 @@ def test_ragged_road_batches_equal_the_scalar_roads():
 # --- the stress suite ----------------------------------------------------------------------
 def test_stress_default_is_safe_inside_the_envelope_and_flags_before_every_violation_outside(tmp_path):
     cfg = StressConfig(
-        episodes=2, horizon_s=40.0, leaders=("braking", "stop_and_go"), mismatches=("heavy",),
+        episodes=2,
+        horizon_s=40.0,
+        leaders=("braking", "stop_and_go"),
+        mismatches=("heavy",),
         settings=("default", "no_fallback", "undeclared", "paper"),
-    )  # fmt: skip
+    )
     seen = []
     rows = run_stress(cfg, tmp_path, progress=seen.append)
     inside = [r for r in rows if r["inside"]]
@@ -222,8 +225,26 @@ def test_a_resumed_stress_run_writes_every_file_byte_for_byte_as_a_fresh_one(tmp
     import dopcbf_gym.stress as stress
     from dopcbf_gym.cli import main
 
-    argv = ["stress", "--episodes", "1", "--horizon", "2", "--families", "ramp", "step", "--agents", "full_throttle",
-            "--leaders", "constant", "braking", "--mismatches", "none", "--settings", "default", "paper"]  # fmt: skip
+    argv = [
+        "stress",
+        "--episodes",
+        "1",
+        "--horizon",
+        "2",
+        "--families",
+        "ramp",
+        "step",
+        "--agents",
+        "full_throttle",
+        "--leaders",
+        "constant",
+        "braking",
+        "--mismatches",
+        "none",
+        "--settings",
+        "default",
+        "paper",
+    ]
     assert main([*argv, "--out", str(tmp_path / "fresh")]) == 0
     run_job, calls = stress.run_job, []
 

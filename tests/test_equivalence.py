@@ -33,12 +33,23 @@ TOL = 1e-9
 def _oracle_constants(params: VehicleParams, gains, env: DesignEnvelope, dt: float) -> dict[str, float]:
     g = params.g
     return {
-        "T": params.reaction_time, "mu_g": params.mu * g, "d_max": g * math.sin(env.theta_max),
-        "drag": params.drag / params.mass, "alpha": gains.alpha, "sigma": gains.sigma, "nu": gains.nu,
-        "alpha_d": gains.alpha_d, "omega": gains.omega, "g_kappa": g * gains.kappa_max, "l": gains.observer_gain,
-        "l_d": O.discrete_gain(gains.observer_gain, dt), "rho": math.exp(-gains.observer_gain * dt),
-        "env_g_kappa": g * env.kappa_max, "v_min": env.v_min, "v_max": env.v_max,
-    }  # fmt: skip
+        "T": params.reaction_time,
+        "mu_g": params.mu * g,
+        "d_max": g * math.sin(env.theta_max),
+        "drag": params.drag / params.mass,
+        "alpha": gains.alpha,
+        "sigma": gains.sigma,
+        "nu": gains.nu,
+        "alpha_d": gains.alpha_d,
+        "omega": gains.omega,
+        "g_kappa": g * gains.kappa_max,
+        "l": gains.observer_gain,
+        "l_d": O.discrete_gain(gains.observer_gain, dt),
+        "rho": math.exp(-gains.observer_gain * dt),
+        "env_g_kappa": g * env.kappa_max,
+        "v_min": env.v_min,
+        "v_max": env.v_max,
+    }
 
 
 def _compare(config, roads, plans, D0, v0, vl0, agents, steps, layer, gain_preset, fallback, plant_params=None):
@@ -57,8 +68,19 @@ def _compare(config, roads, plans, D0, v0, vl0, agents, steps, layer, gain_prese
     kinds = O.KIND_CODES
     kind = kinds["dopcbf" if layer == "none" else layer]
     fb_kind = -1 if fallback is None else kinds[fallback]
-    consts = (c["T"], c["mu_g"], c["d_max"], c["drag"], c["alpha"], c["sigma"], c["nu"], c["alpha_d"], c["omega"],
-              c["g_kappa"], c["l"])  # fmt: skip
+    consts = (
+        c["T"],
+        c["mu_g"],
+        c["d_max"],
+        c["drag"],
+        c["alpha"],
+        c["sigma"],
+        c["nu"],
+        c["alpha_d"],
+        c["omega"],
+        c["g_kappa"],
+        c["l"],
+    )
     d_hat = np.zeros(n)
     z = -c["l_d"] * v0
     eb = np.full(n, 2.0 * c["d_max"])
@@ -83,13 +105,20 @@ def _compare(config, roads, plans, D0, v0, vl0, agents, steps, layer, gain_prese
         plant.step(applied)
         res = new.step(a_new)
         v_new = plant.v
-        z, d_hat, eb = O.observer_advance(z, eb, v_prev, v_new, u, config.dt, c["drag"], c["l"], c["l_d"], c["omega"],
-                                          c["g_kappa"])  # fmt: skip
-        mon, flags = O.monitor_update(mon, v_prev, v_new, u, config.dt, c["drag"], c["rho"], c["d_max"],
-                                      c["env_g_kappa"], c["v_min"], c["v_max"])  # fmt: skip
+        z, d_hat, eb = O.observer_advance(
+            z, eb, v_prev, v_new, u, config.dt, c["drag"], c["l"], c["l_d"], c["omega"], c["g_kappa"]
+        )
+        mon, flags = O.monitor_update(
+            mon, v_prev, v_new, u, config.dt, c["drag"], c["rho"], c["d_max"], c["env_g_kappa"], c["v_min"], c["v_max"]
+        )
         hold = flags.hold & road_ok
-        for key, x, y in (("u", res.u_filter, u), ("h", res.h, own.h), ("iota", res.iota, own.iota),
-                          ("d_hat", new.d_hat, d_hat), ("state", new.D, plant.D)):  # fmt: skip
+        for key, x, y in (
+            ("u", res.u_filter, u),
+            ("h", res.h, own.h),
+            ("iota", res.iota, own.iota),
+            ("d_hat", new.d_hat, d_hat),
+            ("state", new.D, plant.D),
+        ):
             worst[key] = max(worst[key], float(np.max(np.abs(x - y) / (1.0 + np.abs(y)))))
         assert np.array_equal(res.assumptions_hold, hold)
         assert np.array_equal(res.fallback_active, fb)
@@ -102,8 +131,9 @@ def _agents(n_per: int, dt: float, seed: int):
     out = []
     for _ in range(2):
         rng = np.random.default_rng(seed)
-        out.append([(slice(i * n_per, (i + 1) * n_per), StressAgent(kind, n_per, dt, rng)) for i, kind in
-                    enumerate(AGENTS)])  # fmt: skip
+        out.append(
+            [(slice(i * n_per, (i + 1) * n_per), StressAgent(kind, n_per, dt, rng)) for i, kind in enumerate(AGENTS)]
+        )
     return out
 
 
@@ -121,8 +151,9 @@ def _random_roads_problem(n_roads: int, seed: int = 0):
 def test_derived_acc_filter_equals_the_hand_written_one_on_random_roads(layer, fallback):
     n_roads, steps = 250, 400
     cfg, roads, plans, D0, v0, vl0 = _random_roads_problem(n_roads)
-    worst, interventions = _compare(cfg, roads, plans, D0, v0, vl0, _agents(n_roads, cfg.dt, 1), steps, layer,
-                                    "certified", fallback)  # fmt: skip
+    worst, interventions = _compare(
+        cfg, roads, plans, D0, v0, vl0, _agents(n_roads, cfg.dt, 1), steps, layer, "certified", fallback
+    )
     assert all(v < TOL for v in worst.values()), worst
     assert interventions > 0.1 * n_roads * len(AGENTS) * steps  # the filter really acted
 
@@ -141,8 +172,20 @@ def test_derived_acc_filter_equals_the_hand_written_one_on_the_stress_roads_with
     plans = [draw_plan(cfg.leader, rng) for _ in roads]
     vl0 = np.array([p.speed0 for p in plans])
     D0, v0 = initial_states(rng, vl0, ACCModel(nominal), 5.0)
-    worst, interventions = _compare(cfg, roads, plans, D0, v0, vl0, _agents(per, cfg.dt, 2), 600, "dopcbf", "certified",
-                                    "robust", plant_params=heavy)  # fmt: skip
+    worst, interventions = _compare(
+        cfg,
+        roads,
+        plans,
+        D0,
+        v0,
+        vl0,
+        _agents(per, cfg.dt, 2),
+        600,
+        "dopcbf",
+        "certified",
+        "robust",
+        plant_params=heavy,
+    )
     assert all(v < TOL for v in worst.values()), worst
     assert interventions > 0
 
@@ -151,7 +194,8 @@ def test_derived_acc_filter_equals_the_hand_written_one_on_the_stress_roads_with
 def test_derived_acc_filter_equals_the_hand_written_one_on_1000_random_roads():
     """The issue's measure: 1,000 random roads x the four adversarial agents, 100 s each (prints the worst)."""
     cfg, roads, plans, D0, v0, vl0 = _random_roads_problem(1000, seed=3)
-    worst, interventions = _compare(cfg, roads, plans, D0, v0, vl0, _agents(1000, cfg.dt, 4), 1000, "dopcbf",
-                                    "certified", "robust")  # fmt: skip
+    worst, interventions = _compare(
+        cfg, roads, plans, D0, v0, vl0, _agents(1000, cfg.dt, 4), 1000, "dopcbf", "certified", "robust"
+    )
     print("worst relative differences:", worst, "interventions:", interventions)
     assert all(v < TOL for v in worst.values()), worst

@@ -279,9 +279,22 @@ def test_highway_command_writes_tables_and_resumes(tmp_path):
     from dopcbf_gym.cli import main
 
     argv = [
-        "highway", "--episodes", "2", "--scenarios", "single", "--agents", "full_throttle",
-        "--layers", "none,dopcbf", "--duration", "5", "--timing-steps", "10", "--out", str(tmp_path),
-    ]  # fmt: skip
+        "highway",
+        "--episodes",
+        "2",
+        "--scenarios",
+        "single",
+        "--agents",
+        "full_throttle",
+        "--layers",
+        "none,dopcbf",
+        "--duration",
+        "5",
+        "--timing-steps",
+        "10",
+        "--out",
+        str(tmp_path),
+    ]
     assert main(argv) == 0
     data = json.loads((tmp_path / "highway.json").read_text())
     rows = {r["layer"]: r for r in data["rows"]}

@@ -30,9 +30,11 @@ def _problem(n: int, layer: str | None, fallback: str | None, seed: int = 0, lea
     params = K.kernel_params(cfg, flt if layer is not None else None, 0.3)
     fpp = np.stack([flt.P, flt.PM]) if layer is not None else K.NO_FILTERS
     roads = [
-        random_road(rng, theta_max=0.15) if i % 3 else (ConstantGrade(-0.1) if i % 2 else KnotRoad([0, 50, 90], [0, 0.2, -0.2]))
+        random_road(rng, theta_max=0.15)
+        if i % 3
+        else (ConstantGrade(-0.1) if i % 2 else KnotRoad([0, 50, 90], [0, 0.2, -0.2]))
         for i in range(n)
-    ]  # fmt: skip
+    ]
     rows = np.zeros(n, K.ROW)
     rows["D"] = rng.uniform(1.0, 120.0, n)
     rows["v"] = rows["v_obs"] = rng.uniform(0.0, 35.0, n)
@@ -82,8 +84,9 @@ def test_compiled_step_equals_the_interpreted_formulas(layer, fallback):
         np.testing.assert_array_equal(bufs[2], bufs_py[2])
         np.testing.assert_allclose(bufs[3], bufs_py[3], rtol=1e-6)
         for name in K.ROW.names:
-            np.testing.assert_allclose(rows[name].astype(float), rows_py[name].astype(float), rtol=1e-12, atol=1e-12,
-                                       err_msg=name)  # fmt: skip
+            np.testing.assert_allclose(
+                rows[name].astype(float), rows_py[name].astype(float), rtol=1e-12, atol=1e-12, err_msg=name
+            )
     if layer not in (None, "none"):  # the filter acted on some rows, not on all
         assert 0 < bufs[1][K.INTERVENED].sum() < len(rows)
 

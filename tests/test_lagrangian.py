@@ -51,9 +51,17 @@ def test_pid_response_to_a_cost_step_matches_the_law_step_by_step(gains, lam_max
     pid = PIDMultiplier(25.0, value=0.05, upper_bound=lam_max, **gains)
     got = [pid.update(j) for j in COST_STEP]
     want, want_i = _pid_by_hand(
-        COST_STEP, 25.0, gains["kp"], gains["ki"], gains["kd"], gains["d_delay"],
-        gains["p_ema_alpha"], gains["d_ema_alpha"], 0.05, lam_max,
-    )  # fmt: skip
+        COST_STEP,
+        25.0,
+        gains["kp"],
+        gains["ki"],
+        gains["kd"],
+        gains["d_delay"],
+        gains["p_ema_alpha"],
+        gains["d_ema_alpha"],
+        0.05,
+        lam_max,
+    )
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
     assert pid.integral == pytest.approx(want_i[-1], abs=1e-12)
     # the shape of the response: below the limit the integral winds down to 0 (clipped, never < 0); the

@@ -113,8 +113,15 @@ def test_joint_qp_equals_clf_only_nominal_behind_the_filter(layer):
     cfg = ExperimentConfig(layer=layer, horizon_s=40.0, solver="osqp")
     ref = run_experiment(cfg)
     env = GradedACCEnv(env_preset="paper", dt=cfg.dt, substeps=cfg.substeps, road="three_section")
-    ctl = NominalController(env.model, cfg.clf, layer=layer, gains=ref.gains, dt=cfg.dt, solver="osqp",
-                            state_source=lambda: tuple(env.safety_state()))  # fmt: skip
+    ctl = NominalController(
+        env.model,
+        cfg.clf,
+        layer=layer,
+        gains=ref.gains,
+        dt=cfg.dt,
+        solver="osqp",
+        state_source=lambda: tuple(env.safety_state()),
+    )
     tr = rollout(env, ctl, seed=0, max_steps=cfg.steps)
     assert np.max(np.abs(tr["u"] - ref.trajectory["u"])) < 1e-6
     assert np.max(np.abs(tr["D"] - ref.trajectory["D"])) < 1e-6

@@ -142,7 +142,9 @@ def test_combine_advantages_is_omnisafe_formula():
     assert out.shape == (8, 2) and out.dtype == np.float32
     np.testing.assert_allclose(out, (sr - lam * (ac - ac.mean())) / (1 + lam), rtol=1e-5, atol=1e-6)
     sc = (ac - ac.mean()) / ((ac - ac.mean()).std() + 1e-8)
-    np.testing.assert_allclose(combine_advantages(ar, ac, lam, standardize_cost=True), (sr - lam * sc) / (1 + lam), rtol=1e-5, atol=1e-6)  # fmt: skip
+    np.testing.assert_allclose(
+        combine_advantages(ar, ac, lam, standardize_cost=True), (sr - lam * sc) / (1 + lam), rtol=1e-5, atol=1e-6
+    )
     np.testing.assert_allclose(combine_advantages(ar, ac, 0.0, standardize_reward=False), ar, rtol=1e-6)
 
 
@@ -178,7 +180,9 @@ def test_training_raises_multiplier_over_limit_and_drops_it_to_zero_under_limit(
 
 
 def test_collect_rollouts_records_costs_episode_costs_and_bootstraps_cost_on_truncation():
-    model = PPOLag("MlpPolicy", _venv("always", horizon=5), n_steps=12, batch_size=24, cost_gamma=0.9, device="cpu", seed=3)  # fmt: skip
+    model = PPOLag(
+        "MlpPolicy", _venv("always", horizon=5), n_steps=12, batch_size=24, cost_gamma=0.9, device="cpu", seed=3
+    )
     _, cb = model._setup_learn(24, None)
     assert model.collect_rollouts(model.env, cb, model.rollout_buffer, n_rollout_steps=12)
     buf = model.rollout_buffer
@@ -227,16 +231,23 @@ def _closed_form_gae(c, v, starts, last_v, dones, g, lam):
 @pytest.mark.parametrize(("g", "lam"), [(0.7, 0.5), (0.9, 1.0), (0.95, 0.0)])
 def test_cost_gae_equals_closed_form(g, lam):
     obs_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
-    buf = CostRolloutBuffer(6, obs_space, obs_space, device="cpu", gamma=0.99, gae_lambda=0.95, n_envs=2, cost_gamma=g, cost_gae_lambda=lam)  # fmt: skip
+    buf = CostRolloutBuffer(
+        6, obs_space, obs_space, device="cpu", gamma=0.99, gae_lambda=0.95, n_envs=2, cost_gamma=g, cost_gae_lambda=lam
+    )
     c = np.array([[0, 1], [1, 0], [1, 1], [0, 0], [1, 1], [0, 1]], dtype=np.float64)
     v = np.array([[0.5, 1.0], [0.2, 0.4], [1.5, 0.3], [0.1, 0.9], [0.7, 0.0], [0.3, 0.6]], dtype=np.float64)
     starts = np.array([[1, 1], [0, 0], [0, 1], [1, 0], [0, 0], [0, 1]], dtype=np.float64)
     last_v, dones = np.array([2.0, 3.0]), np.array([False, True])
     for t in range(6):
         buf.add(
-            np.zeros((2, 1)), np.zeros((2, 1)), np.zeros(2), starts[t], th.zeros(2), th.zeros(2),
+            np.zeros((2, 1)),
+            np.zeros((2, 1)),
+            np.zeros(2),
+            starts[t],
+            th.zeros(2),
+            th.zeros(2),
             cost=c[t],
-        )  # fmt: skip
+        )
     buf.compute_returns_and_advantage(th.zeros(2), dones)
     buf.compute_cost_returns_and_advantage(th.tensor(v), th.tensor(last_v), dones)
     want = _closed_form_gae(c, v, starts, last_v, dones, g, lam)
@@ -341,7 +352,9 @@ def test_pid_lagrangian_trains_follows_its_law_and_saves_and_loads(tmp_path):
 def test_zero_cost_limit_trains_with_finite_multiplier_and_advantages():
     """OmniSafe issue #384: cost limit 0 with episodes of zero and of positive cost."""
     for cost, law in (("always", "pid"), ("action", "pid"), ("action", "gradient")):
-        model = PPOLag("MlpPolicy", _venv(cost), cost_limit=0.0, multiplier=law, lagrangian_upper_bound=5.0, seed=0, **SMALL)  # fmt: skip
+        model = PPOLag(
+            "MlpPolicy", _venv(cost), cost_limit=0.0, multiplier=law, lagrangian_upper_bound=5.0, seed=0, **SMALL
+        )
         model.learn(640)
         buf = model.rollout_buffer
         assert 0.0 < model.lagrangian_multiplier <= 5.0
@@ -397,7 +410,9 @@ def test_train_config_refuses_the_other_laws_hyperparameters():
 
 def test_rollout_cost_estimate_is_the_rollouts_cost_rate_times_the_episode_length():
     # 2 envs x 12 steps, 5-step episodes: 4 episodes end in the rollout; cost 1 on every step
-    model = PPOLag("MlpPolicy", _venv("always", horizon=5), n_steps=12, batch_size=24, cost_estimate="rollout", device="cpu")  # fmt: skip
+    model = PPOLag(
+        "MlpPolicy", _venv("always", horizon=5), n_steps=12, batch_size=24, cost_estimate="rollout", device="cpu"
+    )
     assert (
         model.cost_estimate == "rollout"
         and PPOLag("MlpPolicy", _venv(n=1), multiplier="pid").cost_estimate == "rollout"

@@ -108,11 +108,21 @@ def test_safety_log_counts_interventions_collisions_and_violations_per_rollout(t
         return {"intervened": intervened, "layer": layer}
 
     steps = [  # (infos of env 0 and env 1, dones)
-        ([{"cost": 0.0, "collision": False, "jerk": 1.0, "safety_filter": sf(True)},
-          {"cost": 1.0, "collision": False, "jerk": -1.0, "safety_filter": sf(False)}], [False, False]),
-        ([{"cost": 0.0, "collision": False, "jerk": 3.0, "safety_filter": sf(True)},
-          {"cost": 1.0, "collision": True, "jerk": -3.0, "safety_filter": sf(True, "none")},], [False, True]),
-    ]  # fmt: skip
+        (
+            [
+                {"cost": 0.0, "collision": False, "jerk": 1.0, "safety_filter": sf(True)},
+                {"cost": 1.0, "collision": False, "jerk": -1.0, "safety_filter": sf(False)},
+            ],
+            [False, False],
+        ),
+        (
+            [
+                {"cost": 0.0, "collision": False, "jerk": 3.0, "safety_filter": sf(True)},
+                {"cost": 1.0, "collision": True, "jerk": -3.0, "safety_filter": sf(True, "none")},
+            ],
+            [False, True],
+        ),
+    ]
     for infos, dones in steps:
         model.num_timesteps += 2
         cb.locals = {"infos": infos, "dones": np.array(dones)}
@@ -292,11 +302,26 @@ def _traj(h_true, D, v, u, intervened, feasible, reward, collided=False):
 
 def test_metric_columns_match_hand_computed_values():
     # episode A: 5 steps, violations at steps 2 and 3, two interventions, one infeasible step
-    A = _traj([1, -1, -2, 3, 4], [50, 40, 30, 35, 45], [20, 22, 24, 26, 28], [0, 1, 1, 3, 2],
-              [0, 1, 1, 0, 0], [1, 1, 0, 1, 1], [1, 2, 3, 4, 5])  # fmt: skip
+    A = _traj(
+        [1, -1, -2, 3, 4],
+        [50, 40, 30, 35, 45],
+        [20, 22, 24, 26, 28],
+        [0, 1, 1, 3, 2],
+        [0, 1, 1, 0, 0],
+        [1, 1, 0, 1, 1],
+        [1, 2, 3, 4, 5],
+    )
     # episode B: 4 steps, safe, ends in a collision
-    B = _traj([5, 5, 5, 5], [10, 8, 6, 4], [25, 25, 30, 20], [2, 2, 2, 2], [1, 1, 1, 1], [1, 1, 1, 1],
-              [1, 1, 1, -10], collided=True)  # fmt: skip
+    B = _traj(
+        [5, 5, 5, 5],
+        [10, 8, 6, 4],
+        [25, 25, 30, 20],
+        [2, 2, 2, 2],
+        [1, 1, 1, 1],
+        [1, 1, 1, 1],
+        [1, 1, 1, -10],
+        collided=True,
+    )
     sa, sb = metrics.summarize(A, warmup_s=0.1), metrics.summarize(B, warmup_s=0.1)
     # by hand
     assert sa["return"] == 15.0 and sb["return"] == -7.0
@@ -359,8 +384,17 @@ def test_ctrl_c_saves_a_checkpoint_and_resume_continues_from_it(tmp_path, monkey
         return original(self)
 
     monkeypatch.setattr(rl.RolloutCheckpointCallback, "_on_step", interrupt_later)
-    kw = dict(layer="dopcbf", seed=0, timesteps=1024, n_envs=1, engine="scalar", checkpoint_freq=100_000,
-              overrides=TINY, progress_bar=False, tensorboard=False)  # fmt: skip
+    kw = dict(
+        layer="dopcbf",
+        seed=0,
+        timesteps=1024,
+        n_envs=1,
+        engine="scalar",
+        checkpoint_freq=100_000,
+        overrides=TINY,
+        progress_bar=False,
+        tensorboard=False,
+    )
     with pytest.raises(rl.TrainingInterrupted, match="--resume") as info:
         rl.train(run_dir=run, **kw)
     assert info.value.steps == 300 and rl.latest_checkpoint(run)[1] == 300
@@ -382,8 +416,14 @@ def test_progress_bar_total_is_the_rounded_step_count_and_the_rounding_is_stated
     # 2 envs x 256 steps per rollout: 600 steps are learnt as 1024
     assert rl.rounded_total(0, 600, 256, 2) == 1024 and rl.rounded_total(512, 512, 256, 2) == 1024
     assert rl.rounded_total(0, 20_000, 128, 64) == 24_576
-    res = rl.train(layer="none", timesteps=600, n_envs=2, run_dir=tmp_path / "r", overrides={**TINY, "n_epochs": 1},
-                   tensorboard=False)  # fmt: skip
+    res = rl.train(
+        layer="none",
+        timesteps=600,
+        n_envs=2,
+        run_dir=tmp_path / "r",
+        overrides={**TINY, "n_epochs": 1},
+        tensorboard=False,
+    )
     err = capsys.readouterr().err
     assert res.model.num_timesteps == 1024
     assert "training 1,024 steps: 600 rounded up to whole rollouts of 2x256" in err
@@ -402,14 +442,44 @@ def test_tensorboard_has_the_safety_curves_beside_sb3s_and_they_are_the_logs(tmp
         start = ["--hp", "env_kwargs={initial_gap: 3.0, initial_speed: 25.0, leader: {kind: constant, speed: 0.0}}"]
     else:  # closing in on a slower leader, just outside the safe distance: the filter has to act
         start = ["--hp", "env_kwargs={initial_gap: 95.0, initial_speed: 25.0, leader: {kind: constant, speed: 20.0}}"]
-    argv = ["train", "--layer", layer, "--engine", "scalar", "--n-envs", "2", "--timesteps", "1024", "--hp", "n_steps=256",
-            "--hp", "batch_size=128", "--hp", "n_epochs=1", "--run-dir", str(run), "--no-progress", *start]  # fmt: skip
+    argv = [
+        "train",
+        "--layer",
+        layer,
+        "--engine",
+        "scalar",
+        "--n-envs",
+        "2",
+        "--timesteps",
+        "1024",
+        "--hp",
+        "n_steps=256",
+        "--hp",
+        "batch_size=128",
+        "--hp",
+        "n_epochs=1",
+        "--run-dir",
+        str(run),
+        "--no-progress",
+        *start,
+    ]
     assert main(argv) == 0
     ea = EventAccumulator(str(run / "tb"))
     ea.Reload()
     tags = set(ea.Tags()["scalars"])
-    safety = {f"safety/{k}" for k in ("violation_rate", "ep_cost_mean", "violation_episode_rate", "collisions",
-                                      "intervention_rate", "mean_abs_jerk", "collisions_total", "violation_steps_total")}  # fmt: skip
+    safety = {
+        f"safety/{k}"
+        for k in (
+            "violation_rate",
+            "ep_cost_mean",
+            "violation_episode_rate",
+            "collisions",
+            "intervention_rate",
+            "mean_abs_jerk",
+            "collisions_total",
+            "violation_steps_total",
+        )
+    }
     assert safety <= tags and {"train/loss", "train/approx_kl", "time/fps"} <= tags, sorted(tags)
     log = _rows(run / "training_log.csv")
     for key in ("violation_rate", "intervention_rate", "collisions"):

@@ -26,8 +26,20 @@ ROW_BY_KEY = ACC.row_by_key
 ROWS = ACC.rows
 
 SEEDS = [rl.EVAL_SEED_BASE + i for i in range(3)]
-KEYS = ("return", "min_h_true", "rms_jerk", "mean_gap", "headway_median_s", "min_ttc_s", "intervention_rate",
-        "steps", "collision", "violation_steps", "speed_ratio_to_leader", "infeasible_steps")  # fmt: skip
+KEYS = (
+    "return",
+    "min_h_true",
+    "rms_jerk",
+    "mean_gap",
+    "headway_median_s",
+    "min_ttc_s",
+    "intervention_rate",
+    "steps",
+    "collision",
+    "violation_steps",
+    "speed_ratio_to_leader",
+    "infeasible_steps",
+)
 
 
 def _compare(batched, scalar):
@@ -96,8 +108,17 @@ def _scalar_quadrotor(policy, seeds, layer, wind):
         if layer != "none":
             env = SafetyFilter(env, layer=layer)
         obs, _ = env.reset(seed=seed)
-        rec = {"steps": 0, "return": 0.0, "violation_steps": 0, "min_h_true": math.inf, "jerk2": 0.0,
-               "interventions": 0, "collision": False, "goals": 0, "time_to_goal_s": math.nan}  # fmt: skip
+        rec = {
+            "steps": 0,
+            "return": 0.0,
+            "violation_steps": 0,
+            "min_h_true": math.inf,
+            "jerk2": 0.0,
+            "interventions": 0,
+            "collision": False,
+            "goals": 0,
+            "time_to_goal_s": math.nan,
+        }
         for k in range(600):
             obs, r, term, trunc, info = env.step(policy(obs))
             rec["steps"] += 1
@@ -143,10 +164,24 @@ def test_batched_quadrotor_evaluation_equals_the_scalar_env(layer):
 
 # --- statistics and claims ----------------------------------------------------------------
 def _fake(row, seed, scenario, **kw):
-    base = {"steps": 1000, "return": 1000.0, "violation_steps": 0, "any_violation": False, "collision": False,
-            "speed_error": 5.0, "mean_gap": 80.0, "min_h_true": 1.0, "rms_jerk": 0.3, "interventions": 0,
-            "infeasible_steps": 0, "headway_median_s": 4.0, "headway_under_1s_share": 0.0, "headway_steps": 1000,
-            "min_ttc_s": 20.0, "speed_ratio_to_leader": 1.0}  # fmt: skip
+    base = {
+        "steps": 1000,
+        "return": 1000.0,
+        "violation_steps": 0,
+        "any_violation": False,
+        "collision": False,
+        "speed_error": 5.0,
+        "mean_gap": 80.0,
+        "min_h_true": 1.0,
+        "rms_jerk": 0.3,
+        "interventions": 0,
+        "infeasible_steps": 0,
+        "headway_median_s": 4.0,
+        "headway_under_1s_share": 0.0,
+        "headway_steps": 1000,
+        "min_ttc_s": 20.0,
+        "speed_ratio_to_leader": 1.0,
+    }
     base.update(kw)
     return dict(base, row=row, seed=seed, scenario=scenario)
 
@@ -176,8 +211,16 @@ def _stats_for(collide_pct, interv, speed, lag_share, un_share=0.2, sh_share=0.0
                 summ.append(
                     _fake("ppo_none", sd, ld, collision=ep < collide_pct / 5, violation_steps=int(un_share * 1000))
                 )
-                summ.append(_fake("ppo_dopcbf_pen", sd, ld, interventions=int(interv * 1000),
-                                  speed_ratio_to_leader=speed, violation_steps=int(sh_share * 1000)))  # fmt: skip
+                summ.append(
+                    _fake(
+                        "ppo_dopcbf_pen",
+                        sd,
+                        ld,
+                        interventions=int(interv * 1000),
+                        speed_ratio_to_leader=speed,
+                        violation_steps=int(sh_share * 1000),
+                    )
+                )
                 summ.append(_fake("ppo_lag", sd, ld, violation_steps=int(lag_share * 1000)))
                 summ.append(_fake("nominal+dopcbf", 0, ld, mean_gap=75.0))
     rows = [ROW_BY_KEY[k] for k in ("ppo_none", "ppo_dopcbf_pen", "ppo_lag", "nominal+dopcbf")]
@@ -195,8 +238,12 @@ def test_claims_hold_fail_and_are_not_checked_with_too_few_roads():
     bad = _verdicts(checks)
     failing = {k for k, v in bad.items() if not v}
     assert len(failing) == 4
-    for part in ("intervention rate under 0.3", "collides in under 5 %", "0.8 of the leader's mean speed",
-                 "PPO-Lagrangian, no filter: deployed violation time share"):  # fmt: skip
+    for part in (
+        "intervention rate under 0.3",
+        "collides in under 5 %",
+        "0.8 of the leader's mean speed",
+        "PPO-Lagrangian, no filter: deployed violation time share",
+    ):
         assert any(part in k for k in failing), part
     assert any("no violation in any held-out episode" in k and v for k, v in bad.items())
     assert "limit" in next(c["why"] for c in checks if c["claim"].startswith("PPO-Lagrangian"))
@@ -209,13 +256,28 @@ def test_the_quadrotor_claims_see_a_hovering_agent():
     """An unshielded agent that never reaches a goal fails "PPO learns to reach goals"; one that does passes."""
 
     def summ(row, goals, ret):
-        return {"steps": 600, "return": ret, "violation_steps": 0, "any_violation": False, "collision": False,
-                "min_h_true": 1.0, "rms_jerk": 1.0, "interventions": 0, "infeasible_steps": 0, "goals": goals,
-                "time_to_goal_s": 8.0 if goals else math.nan, "row": row}  # fmt: skip
+        return {
+            "steps": 600,
+            "return": ret,
+            "violation_steps": 0,
+            "any_violation": False,
+            "collision": False,
+            "min_h_true": 1.0,
+            "rms_jerk": 1.0,
+            "interventions": 0,
+            "infeasible_steps": 0,
+            "goals": goals,
+            "time_to_goal_s": 8.0 if goals else math.nan,
+            "row": row,
+        }
 
     for goals, holds in ((0, False), (2, True)):
-        data = [dict(summ("ppo_none", goals, 100.0 + goals), seed=sd, scenario=w) for sd in range(5)
-                for w in QUAD.scenarios for _ in range(60)]  # fmt: skip
+        data = [
+            dict(summ("ppo_none", goals, 100.0 + goals), seed=sd, scenario=w)
+            for sd in range(5)
+            for w in QUAD.scenarios
+            for _ in range(60)
+        ]
         data += [dict(summ("goal_pd+dopcbf", 3, 300.0), seed=0, scenario=w) for w in QUAD.scenarios for _ in range(60)]
         st = report.row_statistics(QUAD, data, [QUAD.row_by_key["ppo_none"], QUAD.row_by_key["goal_pd+dopcbf"]], 200)
         v = _verdicts(QUAD.claims(st, 60))
@@ -236,8 +298,25 @@ def test_benchmark_small_run_on_the_shipped_policies(tmp_path):
     p = argparse.ArgumentParser()
     bm_cmd.configure(p)
     rows = ["ppo_none", "ppo_pidlag", "idm+dopcbf", "goal_pd+dopcbf", "nominal+dopcbf"]
-    args = p.parse_args(["--roads", "2", "--seeds", "0", "1", "--rows", *rows, "--workers", "1", "--no-progress",
-                         "--no-comfort", "--out", str(out), "--docs", str(docs)])  # fmt: skip
+    args = p.parse_args(
+        [
+            "--roads",
+            "2",
+            "--seeds",
+            "0",
+            "1",
+            "--rows",
+            *rows,
+            "--workers",
+            "1",
+            "--no-progress",
+            "--no-comfort",
+            "--out",
+            str(out),
+            "--docs",
+            str(docs),
+        ]
+    )
     assert bm_cmd.run(args) == 0
     res = json.loads((out / "acc" / "results.json").read_text())
     assert set(res["rows"]) == {"ppo_none", "ppo_pidlag", "idm+dopcbf", "nominal+dopcbf"}
@@ -324,9 +403,18 @@ def test_shipped_policies_are_small_complete_and_record_their_settings(task):
 
 
 def test_ppo_lagrangian_trains_through_the_rl_api_and_loads(tmp_path):
-    res = rl.train(layer="none", algo="ppo_lag", cost_limit=5.0, seed=0, timesteps=1024, n_envs=4,
-                   run_dir=tmp_path / "lag", progress_bar=False, tensorboard=False,
-                   overrides={"n_steps": 256, "batch_size": 128, "n_epochs": 1})  # fmt: skip
+    res = rl.train(
+        layer="none",
+        algo="ppo_lag",
+        cost_limit=5.0,
+        seed=0,
+        timesteps=1024,
+        n_envs=4,
+        run_dir=tmp_path / "lag",
+        progress_bar=False,
+        tensorboard=False,
+        overrides={"n_steps": 256, "batch_size": 128, "n_epochs": 1},
+    )
     from dopcbf_gym.agents.ppo_lag import PPOLag
 
     assert isinstance(res.model, PPOLag) and res.model.cost_limit == 5.0
@@ -345,8 +433,16 @@ def test_ppo_lagrangian_trains_through_the_rl_api_and_loads(tmp_path):
 
 @pytest.mark.slow
 def test_benchmark_retrain_trains_then_evaluates_and_resumes(tmp_path):
-    cfg = BenchmarkConfig(retrain=True, timesteps=2048, seeds=(0,), roads=3, workers=2, plots=False,
-                          rows=("ppo_none", "ppo_dopcbf_pen", "ppo_lag"), out=str(tmp_path))  # fmt: skip
+    cfg = BenchmarkConfig(
+        retrain=True,
+        timesteps=2048,
+        seeds=(0,),
+        roads=3,
+        workers=2,
+        plots=False,
+        rows=("ppo_none", "ppo_dopcbf_pen", "ppo_lag"),
+        out=str(tmp_path),
+    )
     run_benchmark(cfg, progress=False)
     for name in ("ppo_none_s0", "ppo_dopcbf_pen_s0", "ppo_lag_s0"):
         assert rl.run_complete(tmp_path / "runs" / name, 2048)

@@ -73,8 +73,23 @@ def test_a_truncated_model_zip_is_one_clear_error_naming_the_file(tmp_path, caps
 
 
 # --- checkpoints: complete or absent; resume from the newest complete one ---------------------------
-TRAIN = ["train", "--layer", "none", "--n-envs", "1", "--hp", "n_steps=128", "--hp", "batch_size=64",
-         "--hp", "n_epochs=1", "--checkpoint-freq", "128", "--no-progress", "--no-tensorboard"]  # fmt: skip
+TRAIN = [
+    "train",
+    "--layer",
+    "none",
+    "--n-envs",
+    "1",
+    "--hp",
+    "n_steps=128",
+    "--hp",
+    "batch_size=64",
+    "--hp",
+    "n_epochs=1",
+    "--checkpoint-freq",
+    "128",
+    "--no-progress",
+    "--no-tensorboard",
+]
 
 
 @pytest.fixture(scope="module")
@@ -136,8 +151,10 @@ def test_a_training_killed_by_sigkill_resumes_from_its_newest_complete_checkpoin
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
     proc = subprocess.Popen(
         [sys.executable, "-m", "dopcbf_gym", *TRAIN, "--timesteps", "8192", "--run-dir", str(run)],
-        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-    )  # fmt: skip
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     ck, caught, deadline = run / "checkpoints", "", time.monotonic() + 180
     try:
         while proc.poll() is None and time.monotonic() < deadline:
@@ -179,9 +196,11 @@ def test_resume_on_a_directory_without_a_run_is_one_error_line_and_leaves_it_as_
     before = sorted(p.name for p in run.iterdir()) if run.exists() else None
     line = _cli_error(capsys, [*TRAIN, "--run-dir", str(run), "--resume"])
     assert line.startswith("dopcbf train: error: --resume:") and str(run) in line and "from 0 steps" not in line
-    expected = {"empty": "is empty: there is no run to resume; without --resume a new run starts there",
-                "missing": "is empty: there is no run to resume",  # the command made it to check it, then removed it
-                "other files": "has no config.yaml (not a run directory)",
-                "empty config": "config.yaml is empty: not the configuration of a run"}[state]  # fmt: skip
+    expected = {
+        "empty": "is empty: there is no run to resume; without --resume a new run starts there",
+        "missing": "is empty: there is no run to resume",  # the command made it to check it, then removed it
+        "other files": "has no config.yaml (not a run directory)",
+        "empty config": "config.yaml is empty: not the configuration of a run",
+    }[state]
     assert expected in line, line
     assert (sorted(p.name for p in run.iterdir()) if run.exists() else None) == before

@@ -29,10 +29,16 @@ def _same(a, b) -> bool:
 
 def _roads(n, seed=7):
     return [
-        random_road(np.random.default_rng([seed, i]), length=4000.0, segment_length=100.0, theta_max=0.2,
-                    max_grade_rate=0.004, start_grade=0.0)
+        random_road(
+            np.random.default_rng([seed, i]),
+            length=4000.0,
+            segment_length=100.0,
+            theta_max=0.2,
+            max_grade_rate=0.004,
+            start_grade=0.0,
+        )
         for i in range(n)
-    ]  # fmt: skip
+    ]
 
 
 @pytest.fixture(scope="module")
@@ -41,8 +47,15 @@ def batch_records():
     roads = _roads(30)
     trajs = []
     for layer, gap, v0 in (("docbf", 70.0, 20.0), ("cbf", 70.0, 25.0), ("cbf", 12.0, 25.0), ("cbf", 6.0, 25.0)):
-        exp = ExperimentConfig(layer=layer, road="random", horizon_s=20.0, dt=0.05, initial_gap=gap, initial_speed=v0,
-                               leader_speed=15.0 if v0 > 20.0 else 20.0)  # fmt: skip
+        exp = ExperimentConfig(
+            layer=layer,
+            road="random",
+            horizon_s=20.0,
+            dt=0.05,
+            initial_gap=gap,
+            initial_speed=v0,
+            leader_speed=15.0 if v0 > 20.0 else 20.0,
+        )
         trajs += simulate_batch(exp, roads)
     return trajs
 
@@ -122,8 +135,14 @@ def test_compact_chunks_keep_the_aggregates_of_the_full_study(tmp_path):
     from dopcbf_gym.metrics import distribution, improvement_pct, safety_counts
 
     # steep, fast-changing roads: DO-CBF keeps some of them safe and not the others
-    cfg = StudyConfig(roads=7, chunk_size=3, experiment=_SHORT.replace(initial_gap=66.0), segment_length=20.0,
-                      max_grade_rate=0.02, theta_max=0.3)  # fmt: skip
+    cfg = StudyConfig(
+        roads=7,
+        chunk_size=3,
+        experiment=_SHORT.replace(initial_gap=66.0),
+        segment_length=20.0,
+        max_grade_rate=0.02,
+        theta_max=0.3,
+    )
     full = run_study(cfg, tmp_path / "a", workers=1, progress=False)
     part = run_study(cfg, tmp_path / "b", workers=1, progress=False, detail=4)
     assert [len(v) for v in part["layers"].values()] == [4, 4]

@@ -50,8 +50,10 @@ def test_comfort_ablation_varies_one_factor_at_a_time_and_measures_the_improveme
     from dopcbf_gym.systems.acc import DesignEnvelope, preset_gains
 
     g = preset_gains("paper", DesignEnvelope(), base=exp.gains)
-    rms = [summarize(simulate_batch(exp.replace(layer=k), [road], gains=g)[0], exp.warmup_s)["rms_jerk"]
-           for k in ("docbf", "dopcbf")]  # fmt: skip
+    rms = [
+        summarize(simulate_batch(exp.replace(layer=k), [road], gains=g)[0], exp.warmup_s)["rms_jerk"]
+        for k in ("docbf", "dopcbf")
+    ]
     assert rows[0]["three_section_pct"] == pytest.approx(improvement_pct(*rms))
     assert np.isnan(rows[0]["random_mean_pct"])
     md = comfort.markdown(rows)

@@ -49,9 +49,13 @@ class Unicycle(DisturbedSystem):
     def barriers(self, x, d, k):
         r = sp.sqrt(x.px**2 + x.py**2)
         return [
-            Barrier("rock", h=r - k.R, delta=k.T_c * (x.px * d.cx + x.py * d.cy) / r,
-                    d_worst=[-math.sqrt(2) * k.c_max * x.px / r, -math.sqrt(2) * k.c_max * x.py / r])
-        ]  # fmt: skip
+            Barrier(
+                "rock",
+                h=r - k.R,
+                delta=k.T_c * (x.px * d.cx + x.py * d.cy) / r,
+                d_worst=[-math.sqrt(2) * k.c_max * x.px / r, -math.sqrt(2) * k.c_max * x.py / r],
+            )
+        ]
 
     def omega(self, x, k):
         return k.rate
@@ -245,8 +249,9 @@ def test_unicycle_theorem_h_minus_sigma_ve_stays_nonnegative_under_adversarial_i
         for j in range(10):  # the plant: fine Euler steps with the true current
             tt = t + j * dt / 10
             d = _current(tt, x[:, :2], phase)
-            x = x + dt / 10 * np.stack([u[:, 0] * np.cos(x[:, 2]) + d[:, 0], u[:, 0] * np.sin(x[:, 2]) + d[:, 1],
-                                        u[:, 1]], axis=1)  # fmt: skip
+            x = x + dt / 10 * np.stack(
+                [u[:, 0] * np.cos(x[:, 2]) + d[:, 0], u[:, 0] * np.sin(x[:, 2]) + d[:, 1], u[:, 1]], axis=1
+            )
         rows.observe(x, u)
         d = _current(t + dt, x[:, :2], phase)
         e = d - rows.d_hat

@@ -27,8 +27,15 @@ def scalar_vec(layer, mode, max_steps, **filter_kw):
 
 
 def batched_vec(layer, mode, max_steps, **filter_kw):
-    return gym.make_vec(ENV_ID, num_envs=N, vectorization_mode="vector_entry_point", layer=layer,
-                        max_episode_steps=max_steps, autoreset_mode=mode, **filter_kw)  # fmt: skip
+    return gym.make_vec(
+        ENV_ID,
+        num_envs=N,
+        vectorization_mode="vector_entry_point",
+        layer=layer,
+        max_episode_steps=max_steps,
+        autoreset_mode=mode,
+        **filter_kw,
+    )
 
 
 def actions(rng, steps):

@@ -24,8 +24,16 @@ def _read(path):
 
 def test_a_video_shows_the_same_policy_unshielded_on_top_and_shielded_below(tmp_path):
     seed = rl.heldout_roads(1)[0]
-    res = record_comparison(rl.load_policy(POLICY), tmp_path / "v.mp4", ("none", "dopcbf"), seed=seed,
-                            env_kwargs={"leader": "constant"}, gains=FILTER_GAINS, seconds=1.0, title="ppo_none_s0")  # fmt: skip
+    res = record_comparison(
+        rl.load_policy(POLICY),
+        tmp_path / "v.mp4",
+        ("none", "dopcbf"),
+        seed=seed,
+        env_kwargs={"leader": "constant"},
+        gains=FILTER_GAINS,
+        seconds=1.0,
+        title="ppo_none_s0",
+    )
     meta, frames = _read(res.path)
     assert res.frames == len(frames) == 11 and res.fps == meta["fps"] == 10.0 and meta["codec"] == "h264"
     assert frames[0].shape == (res.height, res.width, 3) == (2 * (CAPTION_PX + 400), 720, 3)

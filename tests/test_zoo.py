@@ -45,8 +45,14 @@ print("RESULT " + json.dumps(out))
 
 
 def _as_rl_zoo3_reads(config: str, tmp_path: Path) -> dict:
-    r = subprocess.run([sys.executable, "-c", READ, config, ",".join(zoo.ZOO_ENV_IDS), str(tmp_path)], cwd=tmp_path,
-                       env=SUBPROCESS_ENV, capture_output=True, text=True, timeout=300)  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-c", READ, config, ",".join(zoo.ZOO_ENV_IDS), str(tmp_path)],
+        cwd=tmp_path,
+        env=SUBPROCESS_ENV,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     return json.loads(r.stdout.split("RESULT ", 1)[1])
 
@@ -57,8 +63,15 @@ def test_rl_zoo3_parses_the_hyperparameters_into_the_ppo_the_project_trains(form
 
     if form == "yml":
         config = str(tmp_path / "ppo.yml")
-        assert subprocess.run([sys.executable, "-m", "dopcbf_gym.hyperparams.zoo", config], cwd=ROOT,
-                              env=SUBPROCESS_ENV, capture_output=True).returncode == 0  # fmt: skip
+        assert (
+            subprocess.run(
+                [sys.executable, "-m", "dopcbf_gym.hyperparams.zoo", config],
+                cwd=ROOT,
+                env=SUBPROCESS_ENV,
+                capture_output=True,
+            ).returncode
+            == 0
+        )
         assert Path(config).read_text().startswith("# generated from dopcbf_gym/hyperparams/ppo.yml")
     else:
         config = "dopcbf_gym.hyperparams.zoo"
@@ -90,18 +103,66 @@ def test_the_zoo_table_is_made_from_ppo_yml_not_copied(tmp_path):
 @pytest.mark.slow
 def test_rl_zoo3_trains_and_enjoys_the_shielded_env_with_the_project_hyperparameters(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    common = ["--algo", "ppo", "--env", ENV, "--gym-packages", "dopcbf_gym", "-f", str(tmp_path / "logs"),
-              "--device", "cpu", "--num-threads", "1"]  # fmt: skip
-    train = subprocess.run([sys.executable, "-m", "rl_zoo3.train", *common, "-conf", "dopcbf_gym.hyperparams.zoo",
-                            "-n", "2048", "-params", "n_envs:4", "--seed", "0", "--eval-freq", "-1"],
-                           env=env, cwd=tmp_path, capture_output=True, text=True, timeout=600)  # fmt: skip
+    common = [
+        "--algo",
+        "ppo",
+        "--env",
+        ENV,
+        "--gym-packages",
+        "dopcbf_gym",
+        "-f",
+        str(tmp_path / "logs"),
+        "--device",
+        "cpu",
+        "--num-threads",
+        "1",
+    ]
+    train = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "rl_zoo3.train",
+            *common,
+            "-conf",
+            "dopcbf_gym.hyperparams.zoo",
+            "-n",
+            "2048",
+            "-params",
+            "n_envs:4",
+            "--seed",
+            "0",
+            "--eval-freq",
+            "-1",
+        ],
+        env=env,
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert train.returncode == 0, train.stderr[-2000:]
     run = tmp_path / "logs" / "ppo" / "dopcbf_gym-GradedACCShielded-v0_1"
     assert (run / "dopcbf_gym-GradedACCShielded-v0.zip").is_file()
     assert (run / "dopcbf_gym-GradedACCShielded-v0" / "vecnormalize.pkl").is_file()
     assert "total_timesteps      | 2048" in train.stdout
-    enjoy = subprocess.run([sys.executable, "-m", "rl_zoo3.enjoy", *common, "--exp-id", "1", "-n", "300",
-                            "--no-render", "--deterministic"], env=env, cwd=tmp_path, capture_output=True, text=True,
-                           timeout=600)  # fmt: skip
+    enjoy = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "rl_zoo3.enjoy",
+            *common,
+            "--exp-id",
+            "1",
+            "-n",
+            "300",
+            "--no-render",
+            "--deterministic",
+        ],
+        env=env,
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert enjoy.returncode == 0, enjoy.stderr[-2000:]
     assert "Loading running average" in enjoy.stdout  # the run's observation normalisation

@@ -11,9 +11,17 @@ import importlib
 from typing import Any
 
 _RL_NAMES = (
-    "make_env", "make_vec_env", "train", "evaluate", "load_policy", "heldout_roads",
-    "RandomPolicy", "SB3Policy", "EvalReport", "TrainConfig",
-)  # fmt: skip
+    "make_env",
+    "make_vec_env",
+    "train",
+    "evaluate",
+    "load_policy",
+    "heldout_roads",
+    "RandomPolicy",
+    "SB3Policy",
+    "EvalReport",
+    "TrainConfig",
+)
 
 
 def __getattr__(name: str) -> Any:

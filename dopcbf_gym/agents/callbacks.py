@@ -25,11 +25,25 @@ from dopcbf_gym import metrics
 from dopcbf_gym.io import atomic_write_text
 
 LOG_COLUMNS = (
-    "timesteps", "rollout", "episodes", "ep_return_mean", "ep_len_mean", "violation_rate",
-    "violation_episode_rate", "violation_episodes", "collisions", "collisions_total",
-    "violation_steps_total", "intervention_rate", "mean_abs_jerk", "rms_jerk", "fps", "time_s", "ep_cost_mean",
+    "timesteps",
+    "rollout",
+    "episodes",
+    "ep_return_mean",
+    "ep_len_mean",
+    "violation_rate",
+    "violation_episode_rate",
+    "violation_episodes",
+    "collisions",
+    "collisions_total",
+    "violation_steps_total",
+    "intervention_rate",
+    "mean_abs_jerk",
+    "rms_jerk",
+    "fps",
+    "time_s",
+    "ep_cost_mean",
     "lagrangian_multiplier",
-)  # fmt: skip
+)
 
 
 class SafetyLogCallback(BaseCallback):

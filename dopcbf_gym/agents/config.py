@@ -26,8 +26,15 @@ ALGOS = ("ppo", "ppo_lag", "ppo_pidlag")  # PPO, PPO-Lagrangian and PID-Lagrangi
 LAGRANGIAN_ALGOS = {"ppo_lag": "gradient", "ppo_pidlag": "pid"}
 # keys of the hyperparameter file that are not PPO arguments
 SPECIAL_KEYS = (
-    "n_timesteps", "n_envs", "engine", "policy", "normalize", "normalize_kwargs", "env_kwargs", "checkpoint_freq",
-)  # fmt: skip
+    "n_timesteps",
+    "n_envs",
+    "engine",
+    "policy",
+    "normalize",
+    "normalize_kwargs",
+    "env_kwargs",
+    "checkpoint_freq",
+)
 
 
 def default_hyperparams_path() -> Path:
@@ -93,11 +100,25 @@ def check_hyperparam_keys(keys: Iterable[str], algo: str = "ppo", where: str = "
 
 #: the types of the special keys (the algorithm's own arguments are typed by its signature)
 SPECIAL_KEY_TYPES = {
-    "n_timesteps": "int", "n_envs": "int", "engine": "str", "policy": "str", "normalize": "bool",
-    "normalize_kwargs": "dict | None", "env_kwargs": "dict | None", "checkpoint_freq": "int",
-}  # fmt: skip
-_TYPE_NAMES = {"int": "an int", "float": "a number", "bool": "a bool (true/false)", "str": "a string", "dict": "a mapping",
-               "list": "a list", "None": "null", "callable": "a schedule (a callable)"}  # fmt: skip
+    "n_timesteps": "int",
+    "n_envs": "int",
+    "engine": "str",
+    "policy": "str",
+    "normalize": "bool",
+    "normalize_kwargs": "dict | None",
+    "env_kwargs": "dict | None",
+    "checkpoint_freq": "int",
+}
+_TYPE_NAMES = {
+    "int": "an int",
+    "float": "a number",
+    "bool": "a bool (true/false)",
+    "str": "a string",
+    "dict": "a mapping",
+    "list": "a list",
+    "None": "null",
+    "callable": "a schedule (a callable)",
+}
 
 
 def _alternatives(annotation: Any) -> list[str] | None:
@@ -118,8 +139,14 @@ def _alternatives(annotation: Any) -> list[str] | None:
     out = []
     for part in parts:
         base = part.split("[", 1)[0].split(".")[-1]
-        name = {"Dict": "dict", "List": "list", "NoneType": "None", "Callable": "callable", "Schedule": "callable",
-                "device": "str"}.get(base, base)  # fmt: skip
+        name = {
+            "Dict": "dict",
+            "List": "list",
+            "NoneType": "None",
+            "Callable": "callable",
+            "Schedule": "callable",
+            "device": "str",
+        }.get(base, base)
         if name not in _TYPE_NAMES:
             return None
         out.append(name)
@@ -133,8 +160,14 @@ def _is(value: Any, name: str) -> bool:
         return callable(value)
     if name in ("int", "float") and isinstance(value, bool):
         return False
-    types: dict[str, type | tuple[type, ...]] = {"int": int, "float": (int, float), "bool": bool, "str": str,
-                                                 "dict": Mapping, "list": (list, tuple)}  # fmt: skip
+    types: dict[str, type | tuple[type, ...]] = {
+        "int": int,
+        "float": (int, float),
+        "bool": bool,
+        "str": str,
+        "dict": Mapping,
+        "list": (list, tuple),
+    }
     return isinstance(value, types[name])
 
 
@@ -253,7 +286,14 @@ class TrainConfig:
 
 
 __all__ = [
-    "ALGOS", "LAGRANGIAN_ALGOS", "SPECIAL_KEYS", "SPECIAL_KEY_TYPES", "TrainConfig", "algo_class",
-    "check_hyperparam_keys", "check_hyperparam_types", "default_hyperparams_path",
+    "ALGOS",
+    "LAGRANGIAN_ALGOS",
+    "SPECIAL_KEYS",
+    "SPECIAL_KEY_TYPES",
+    "TrainConfig",
+    "algo_class",
+    "check_hyperparam_keys",
+    "check_hyperparam_types",
+    "default_hyperparams_path",
     "load_hyperparams",
-]  # fmt: skip
+]

@@ -227,5 +227,10 @@ def _numpy(x: np.ndarray | th.Tensor) -> np.ndarray:
 
 
 __all__ = [
-    "COST_ARRAYS", "CostActorCriticPolicy", "CostRolloutBuffer", "CostRolloutBufferSamples", "costs_from_infos", "gae",
-]  # fmt: skip
+    "COST_ARRAYS",
+    "CostActorCriticPolicy",
+    "CostRolloutBuffer",
+    "CostRolloutBufferSamples",
+    "costs_from_infos",
+    "gae",
+]

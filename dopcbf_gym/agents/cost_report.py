@@ -144,24 +144,54 @@ def lagrangian_table(run_dirs: Iterable[str | os.PathLike], group: Mapping[str, 
     """Markdown: one row per run, then one per configuration (``group``: run name -> configuration; default:
     the run name without its ``_s<seed>`` suffix) with the mean over its seeds."""
     rows = [run_summary(d) for d in run_dirs]
-    head = ["run", "algo", "settings", "seed", "env steps", "final cost", "final / limit", "oscillation",
-            "slow oscillation"]  # fmt: skip
+    head = [
+        "run",
+        "algo",
+        "settings",
+        "seed",
+        "env steps",
+        "final cost",
+        "final / limit",
+        "oscillation",
+        "slow oscillation",
+    ]
     right = [j >= 3 for j in range(len(head))]
     per_run = []
     by_cfg: dict[str, list[dict[str, Any]]] = defaultdict(list)
     for r in rows:
         name = (group or {}).get(r["run"], r["run"].rsplit("_s", 1)[0])
         by_cfg[name].append(r)
-        per_run.append([r["run"], r["algo"], r["settings"], r["seed"], r["timesteps"], f"{r['final_cost']:.1f}",
-                        f"{r['final_over_limit']:.2f}", f"{r['oscillation']:.2f}", f"{r['slow_oscillation']:.2f}"])  # fmt: skip
+        per_run.append(
+            [
+                r["run"],
+                r["algo"],
+                r["settings"],
+                r["seed"],
+                r["timesteps"],
+                f"{r['final_cost']:.1f}",
+                f"{r['final_over_limit']:.2f}",
+                f"{r['oscillation']:.2f}",
+                f"{r['slow_oscillation']:.2f}",
+            ]
+        )
     per_cfg = []
     for name, rs in by_cfg.items():
         seeds = ", ".join(str(r["seed"]) for r in rs)
         keys = ("final_cost", "final_over_limit", "oscillation", "slow_oscillation")
         mean = {k: float(np.mean([r[k] for r in rs])) for k in keys}
-        per_cfg.append([name, rs[0]["algo"], rs[0]["settings"], seeds, rs[0]["timesteps"], f"{mean['final_cost']:.1f}",
-                        f"{mean['final_over_limit']:.2f}", f"{mean['oscillation']:.2f}",
-                        f"{mean['slow_oscillation']:.2f}"])  # fmt: skip
+        per_cfg.append(
+            [
+                name,
+                rs[0]["algo"],
+                rs[0]["settings"],
+                seeds,
+                rs[0]["timesteps"],
+                f"{mean['final_cost']:.1f}",
+                f"{mean['final_over_limit']:.2f}",
+                f"{mean['oscillation']:.2f}",
+                f"{mean['slow_oscillation']:.2f}",
+            ]
+        )
     cfg_head = ["configuration", *head[1:3], "seeds", *head[4:]]
     return markdown_table(head, per_run, right) + "\n\n" + markdown_table(cfg_head, per_cfg, right)
 

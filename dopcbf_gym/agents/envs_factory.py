@@ -75,8 +75,9 @@ def make_env(
     filter_kw, env_kw = FilterConfig.split(env_kwargs)
     env, registered = _base_env(env_id, env_kw)
     steps = registered if max_episode_steps is None else V.positive_int("max_episode_steps", max_episode_steps)
-    env = SafetyFilter(env, layer=name, gains=gains, solver=solver, intervention_penalty=intervention_penalty,
-                       **filter_kw)  # fmt: skip
+    env = SafetyFilter(
+        env, layer=name, gains=gains, solver=solver, intervention_penalty=intervention_penalty, **filter_kw
+    )
     env = gym.wrappers.TimeLimit(env, max_episode_steps=steps)
     if monitor:
         from stable_baselines3.common.monitor import Monitor
@@ -115,14 +116,21 @@ def make_vec_env(
 
         if intervention_penalty:  # the batched engine applies it exactly as the wrapper does
             kwargs["intervention_penalty"] = float(intervention_penalty)
-        return make_sb3_vecenv(n_envs, {"layer": name, "gains": gains}, seed=TRAIN_SEED_STRIDE * seed,
-                               env_kwargs=kwargs, env_id=env_id)  # fmt: skip
+        return make_sb3_vecenv(
+            n_envs, {"layer": name, "gains": gains}, seed=TRAIN_SEED_STRIDE * seed, env_kwargs=kwargs, env_id=env_id
+        )
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     def factory(i: int) -> Callable[[], gym.Env]:
         def _f() -> gym.Env:
-            return make_env(name, seed=TRAIN_SEED_STRIDE * seed + i, env_id=env_id, gains=gains,
-                            intervention_penalty=intervention_penalty, **kwargs)  # fmt: skip
+            return make_env(
+                name,
+                seed=TRAIN_SEED_STRIDE * seed + i,
+                env_id=env_id,
+                gains=gains,
+                intervention_penalty=intervention_penalty,
+                **kwargs,
+            )
 
         return _f
 
@@ -136,6 +144,13 @@ def heldout_roads(n: int, start: int = 0) -> list[int]:
 
 
 __all__ = [
-    "ENGINES", "ENV_ID", "EVAL_SEED_BASE", "MAX_EPISODE_STEPS", "MAX_TRAIN_SEED", "TRAIN_SEED_STRIDE",
-    "heldout_roads", "make_env", "make_vec_env",
-]  # fmt: skip
+    "ENGINES",
+    "ENV_ID",
+    "EVAL_SEED_BASE",
+    "MAX_EPISODE_STEPS",
+    "MAX_TRAIN_SEED",
+    "TRAIN_SEED_STRIDE",
+    "heldout_roads",
+    "make_env",
+    "make_vec_env",
+]

@@ -265,9 +265,16 @@ def make_multiplier(
         return GradientMultiplier(cost_limit, init, kw["lambda_lr"], kw["lambda_optimizer"], upper_bound)
     kw = {**PID_DEFAULTS, **given}
     return PIDMultiplier(
-        cost_limit, kw["pid_kp"], kw["pid_ki"], kw["pid_kd"], kw["pid_d_delay"],
-        kw["pid_p_ema_alpha"], kw["pid_d_ema_alpha"], init, upper_bound,
-    )  # fmt: skip
+        cost_limit,
+        kw["pid_kp"],
+        kw["pid_ki"],
+        kw["pid_kd"],
+        kw["pid_d_delay"],
+        kw["pid_p_ema_alpha"],
+        kw["pid_d_ema_alpha"],
+        init,
+        upper_bound,
+    )
 
 
 def combine_advantages(
@@ -297,6 +304,17 @@ def combine_advantages(
 
 
 __all__ = [
-    "COST_ESTIMATE_DEFAULTS", "GRADIENT_DEFAULTS", "LAMBDA_OPTIMIZERS", "LAW_KEYS", "MULTIPLIERS", "PID_DEFAULTS", "GradientMultiplier",
-    "Multiplier", "PIDMultiplier", "combine_advantages", "init_lambda_state", "lagrange_step", "make_multiplier",
-]  # fmt: skip
+    "COST_ESTIMATE_DEFAULTS",
+    "GRADIENT_DEFAULTS",
+    "LAMBDA_OPTIMIZERS",
+    "LAW_KEYS",
+    "MULTIPLIERS",
+    "PID_DEFAULTS",
+    "GradientMultiplier",
+    "Multiplier",
+    "PIDMultiplier",
+    "combine_advantages",
+    "init_lambda_state",
+    "lagrange_step",
+    "make_multiplier",
+]

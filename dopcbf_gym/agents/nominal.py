@@ -195,8 +195,11 @@ class NominalController:
 
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", EnvelopeWarning)  # the controller reports no certificate
-            self.filter = Filter(ACCSystem.from_vehicle(self.model), FilterConfig(layer=self.layer, gains=self.gains,
-                                                                                  fallback=None), self.dt)  # fmt: skip
+            self.filter = Filter(
+                ACCSystem.from_vehicle(self.model),
+                FilterConfig(layer=self.layer, gains=self.gains, fallback=None),
+                self.dt,
+            )
         self._observer = self.filter.new_rows(1)
         if use_observer is None:
             use_observer = self.layer in ESTIMATE_LAYERS
@@ -325,8 +328,16 @@ def _vehicle(values) -> Any:
     from dopcbf_gym.model import VehicleParams
 
     g = values["g"]
-    return VehicleParams(mass=1.0, g=g, drag=values["drag"], mu=values["mu_g"] / g, reaction_time=values["T"],
-                         u_min=values["u_min"], u_max=values["u_max"], theta_max=values["theta_max"])  # fmt: skip
+    return VehicleParams(
+        mass=1.0,
+        g=g,
+        drag=values["drag"],
+        mu=values["mu_g"] / g,
+        reaction_time=values["T"],
+        u_min=values["u_min"],
+        u_max=values["u_max"],
+        theta_max=values["theta_max"],
+    )
 
 
 __all__ = [

@@ -102,9 +102,16 @@ _LEGACY_KEYS = (
 )
 
 __all__ = [
-    "LAMBDA_OPTIMIZERS", "MULTIPLIERS", "CostActorCriticPolicy", "CostRolloutBuffer", "CostRolloutBufferSamples",
-    "PPOLag", "combine_advantages", "init_lambda_state", "lagrange_step",
-]  # fmt: skip
+    "LAMBDA_OPTIMIZERS",
+    "MULTIPLIERS",
+    "CostActorCriticPolicy",
+    "CostRolloutBuffer",
+    "CostRolloutBufferSamples",
+    "PPOLag",
+    "combine_advantages",
+    "init_lambda_state",
+    "lagrange_step",
+]
 
 
 class PPOLag(PPO):
@@ -196,10 +203,19 @@ class PPOLag(PPO):
     ):
         # validate the constrained-RL arguments before anything heavy (env wrapping, networks)
         self.lagrange: Multiplier = make_multiplier(
-            multiplier, cost_limit, lagrangian_multiplier_init, lagrangian_upper_bound,
-            lambda_lr=lambda_lr, lambda_optimizer=lambda_optimizer, pid_kp=pid_kp, pid_ki=pid_ki, pid_kd=pid_kd,
-            pid_d_delay=pid_d_delay, pid_p_ema_alpha=pid_p_ema_alpha, pid_d_ema_alpha=pid_d_ema_alpha,
-        )  # fmt: skip
+            multiplier,
+            cost_limit,
+            lagrangian_multiplier_init,
+            lagrangian_upper_bound,
+            lambda_lr=lambda_lr,
+            lambda_optimizer=lambda_optimizer,
+            pid_kp=pid_kp,
+            pid_ki=pid_ki,
+            pid_kd=pid_kd,
+            pid_d_delay=pid_d_delay,
+            pid_p_ema_alpha=pid_p_ema_alpha,
+            pid_d_ema_alpha=pid_d_ema_alpha,
+        )
         self.multiplier = multiplier
         self.lagrangian_multiplier_init = self.lagrange.value
         self.cost_gamma = V.in_range("cost_gamma", gamma if cost_gamma is None else cost_gamma, 0.0, 1.0)
@@ -223,14 +239,33 @@ class PPOLag(PPO):
         self._filling: CostRolloutBuffer | None = None  # the buffer collect_rollouts is filling
 
         super().__init__(
-            policy, env, learning_rate=learning_rate, n_steps=n_steps, batch_size=batch_size, n_epochs=n_epochs,
-            gamma=gamma, gae_lambda=gae_lambda, clip_range=clip_range, clip_range_vf=clip_range_vf,
-            normalize_advantage=normalize_advantage, ent_coef=ent_coef, vf_coef=vf_coef, max_grad_norm=max_grad_norm,
-            use_sde=use_sde, sde_sample_freq=sde_sample_freq, rollout_buffer_class=rollout_buffer_class,
-            rollout_buffer_kwargs=rollout_buffer_kwargs, target_kl=target_kl, stats_window_size=stats_window_size,
-            tensorboard_log=tensorboard_log, policy_kwargs=policy_kwargs, verbose=verbose, seed=seed, device=device,
+            policy,
+            env,
+            learning_rate=learning_rate,
+            n_steps=n_steps,
+            batch_size=batch_size,
+            n_epochs=n_epochs,
+            gamma=gamma,
+            gae_lambda=gae_lambda,
+            clip_range=clip_range,
+            clip_range_vf=clip_range_vf,
+            normalize_advantage=normalize_advantage,
+            ent_coef=ent_coef,
+            vf_coef=vf_coef,
+            max_grad_norm=max_grad_norm,
+            use_sde=use_sde,
+            sde_sample_freq=sde_sample_freq,
+            rollout_buffer_class=rollout_buffer_class,
+            rollout_buffer_kwargs=rollout_buffer_kwargs,
+            target_kl=target_kl,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
             _init_setup_model=False,
-        )  # fmt: skip
+        )
         if not (isinstance(self.policy_class, type) and issubclass(self.policy_class, CostActorCriticPolicy)):
             raise TypeError(f"PPOLag needs a CostActorCriticPolicy (policy='MlpPolicy'), got {self.policy_class!r}")
         if _init_setup_model:
@@ -255,9 +290,13 @@ class PPOLag(PPO):
         if "_lambda_state" in self.__dict__:  # a model saved before the laws had their own objects (load() got here)
             old = {k: self.__dict__.pop(k, None) for k in _LEGACY_KEYS}
             self.lagrange = GradientMultiplier(
-                old["cost_limit"], old["lagrangian_multiplier"], old["lambda_lr"], old["lambda_optimizer"],
-                old["lagrangian_upper_bound"], old["_lambda_state"],
-            )  # fmt: skip
+                old["cost_limit"],
+                old["lagrangian_multiplier"],
+                old["lambda_lr"],
+                old["lambda_optimizer"],
+                old["lagrangian_upper_bound"],
+                old["_lambda_state"],
+            )
             self.multiplier = "gradient"
         if self.rollout_buffer_class is None:
             self.rollout_buffer_class = CostRolloutBuffer

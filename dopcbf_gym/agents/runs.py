@@ -317,7 +317,23 @@ def copy_run_for_shipping(run_dir: str | os.PathLike, dest: str | os.PathLike) -
 
 
 __all__ = [
-    "RUN_FILES", "SHIPPED_FILES", "check_new_or_resumable", "checkpoints", "copy_run_for_shipping", "latest_checkpoint", "load_model",
-    "obs_norm_dict", "package_versions", "read_config", "read_training_log", "run_algo", "run_complete", "run_layer",
-    "run_normalizes", "save_checkpoint", "shipped_policies_dir", "write_final_model", "write_run_header",
-]  # fmt: skip
+    "RUN_FILES",
+    "SHIPPED_FILES",
+    "check_new_or_resumable",
+    "checkpoints",
+    "copy_run_for_shipping",
+    "latest_checkpoint",
+    "load_model",
+    "obs_norm_dict",
+    "package_versions",
+    "read_config",
+    "read_training_log",
+    "run_algo",
+    "run_complete",
+    "run_layer",
+    "run_normalizes",
+    "save_checkpoint",
+    "shipped_policies_dir",
+    "write_final_model",
+    "write_run_header",
+]

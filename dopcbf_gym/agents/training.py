@@ -31,9 +31,21 @@ from dopcbf_gym.agents.runs import (
 
 # the keyword arguments of TrainConfig.resolve that train(**kwargs) accepts (the compatibility layer)
 _RESOLVE_KEYS = (
-    "layer", "seed", "timesteps", "n_envs", "engine", "intervention_penalty", "hyperparams_file", "env_id",
-    "env_kwargs", "gains", "checkpoint_freq", "overrides", "algo", "cost_limit",
-)  # fmt: skip
+    "layer",
+    "seed",
+    "timesteps",
+    "n_envs",
+    "engine",
+    "intervention_penalty",
+    "hyperparams_file",
+    "env_id",
+    "env_kwargs",
+    "gains",
+    "checkpoint_freq",
+    "overrides",
+    "algo",
+    "cost_limit",
+)
 
 
 @dataclass
@@ -114,9 +126,15 @@ def train(
     check_new_or_resumable(run_dir, cfg, resume)
     # the envs first: a configuration that cannot build its envs or model leaves no run behind
     venv = make_vec_env(
-        cfg.layer, cfg.n_envs, cfg.seed, env_id=cfg.env_id, engine=cfg.engine, gains=cfg.gains,
-        intervention_penalty=cfg.intervention_penalty, env_kwargs=cfg.env_kwargs,
-    )  # fmt: skip
+        cfg.layer,
+        cfg.n_envs,
+        cfg.seed,
+        env_id=cfg.env_id,
+        engine=cfg.engine,
+        gains=cfg.gains,
+        intervention_penalty=cfg.intervention_penalty,
+        env_kwargs=cfg.env_kwargs,
+    )
     vecnorm = None
     try:
         loaded = _load_checkpoint(run_dir, cfg.algo, venv, normalize) if resume else None

@@ -99,7 +99,7 @@ def generate(cls: type[DisturbedSystem]) -> str:
         f"HAS_EMERGENCY = {der.emergency is not None!r}",
         "",
         "",
-    ]  # fmt: skip
+    ]
     body: list[str] = []
     for spec in LAYER_SPECS:
         if spec.name != "none":

@@ -76,8 +76,11 @@ def decide_functions(pr: Printer, der: Derivation) -> list[str]:
     else:
         lines += fill_rows(K, m, width, ind)
         for j in range(m):
-            lines += [f"{ind}W[0, {j}] = R{j}", f"{ind}W[1, {j}] = P[{ix[f'u_lo_{j}']}]",
-                      f"{ind}W[2, {j}] = P[{ix[f'u_hi_{j}']}]"]  # fmt: skip
+            lines += [
+                f"{ind}W[0, {j}] = R{j}",
+                f"{ind}W[1, {j}] = P[{ix[f'u_lo_{j}']}]",
+                f"{ind}W[2, {j}] = P[{ix[f'u_hi_{j}']}]",
+            ]
         lines.append(f"{ind}feasible = project_rows(A, B, nrow, W)")
         lines.append(f"{ind}if not feasible:")
         if der.emergency is not None:
@@ -87,9 +90,13 @@ def decide_functions(pr: Printer, der: Derivation) -> list[str]:
             lines.append(f"{ind}    least_violation(A, B, nrow, W)")
         lines.append(f"{ind}if not project and not fb:")
         lines += [f"{ind}    W[3, {j}] = R{j}" for j in range(m)]
-        lines.append(f"{ind}    feasible = " + " and ".join(
-            "(" + " + ".join(f"r[{bi * width + 1 + j}] * R{j}" for j in range(m)) + f") >= r[{bi * width + m + 1}]"
-            for bi in range(K)))  # fmt: skip
+        lines.append(
+            f"{ind}    feasible = "
+            + " and ".join(
+                "(" + " + ".join(f"r[{bi * width + 1 + j}] * R{j}" for j in range(m)) + f") >= r[{bi * width + m + 1}]"
+                for bi in range(K)
+            )
+        )
         lines += [f"{ind}u{j} = W[3, {j}]" for j in range(m)]
         lines.append(f"{ind}intervened = " + " or ".join(f"abs(u{j} - R{j}) > tol" for j in range(m)))
     lines.append(f"{ind}return ({args('u', m)}, feasible, intervened, hmin, iota, imin, fb)")
@@ -105,8 +112,9 @@ def decide_functions(pr: Printer, der: Derivation) -> list[str]:
                 continue
             c = LAYER_CODES[spec.name]
             kw = "if" if first else "elif"
-            cond = f"{code} == {c}" + (f" or {code} == {LAYER_CODES['none']}" if default_none and spec.name == "dopcbf"
-                                       else "")  # fmt: skip
+            cond = f"{code} == {c}" + (
+                f" or {code} == {LAYER_CODES['none']}" if default_none and spec.name == "dopcbf" else ""
+            )
             out.append(f"{ind}{kw} {cond}:")
             out.append(f"{ind}    {var} = rows_{spec.name}{call}")
             first = False

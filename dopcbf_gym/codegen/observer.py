@@ -58,10 +58,13 @@ def observer_functions(pr: Printer, der: Derivation) -> list[str]:
         f"def observe({sig}):",
         f'{ind}"""One period of the observer: u applied over it, XN measured at its end. Returns (z.., d_hat.., '
         'error_bound)."""',
-        *reads, *head, *body, *obs,
+        *reads,
+        *head,
+        *body,
+        *obs,
         f"{ind}return ({args('ZN', l)}, {args('DN', l)}, EBN)",
         "",
-    ]  # fmt: skip
+    ]
     # p_d(x): the observer's p with its discretisation (to start z at an estimate)
     named = [(f"pp{i}", p[i]) for i in range(l)]
     blk = pr.block(named, ind)
@@ -90,8 +93,11 @@ def observer_functions(pr: Printer, der: Derivation) -> list[str]:
     rest_p = "False" if restp in (sp.false, False) else pr.code(restp)
     mon = [
         f"{ind}moving = not ({rest_p}) and not ({rest_code})",
-        f"{ind}rate = abs(dm0 - MD0) / Q_dt" if l == 1 else f"{ind}rate = math.sqrt("
-        + " + ".join(f"(dm{i} - MD{i}) * (dm{i} - MD{i})" for i in range(l)) + ") / Q_dt",
+        f"{ind}rate = abs(dm0 - MD0) / Q_dt"
+        if l == 1
+        else f"{ind}rate = math.sqrt("
+        + " + ".join(f"(dm{i} - MD{i}) * (dm{i} - MD{i})" for i in range(l))
+        + ") / Q_dt",
         f"{ind}bound = max(omp, omn)",
         f"{ind}allowed = bound * (1.0 + P[{ix['mon_rate_rel']}]) + P[{ix['mon_rate_abs']}]",
         f"{ind}known = moving and math.isfinite(rate)",
@@ -99,13 +105,14 @@ def observer_functions(pr: Printer, der: Derivation) -> list[str]:
         f"{ind}rho = {rho}",
         f"{ind}EXN = rho * EXC + over * Q_dt",
         f"{ind}bound_ok = (not moving) or ("
-        + " and ".join(f"abs(dm{i}) <= DB{i} + P[{ix['mon_bound_abs']}]" for i in range(l)) + ")",
-        f"{ind}state_ok = " + " and ".join(
-            f"XN{i} >= P[{ix[f'x_lo_{i}']}] and XN{i} <= P[{ix[f'x_hi_{i}']}]" for i in range(n)),
+        + " and ".join(f"abs(dm{i}) <= DB{i} + P[{ix['mon_bound_abs']}]" for i in range(l))
+        + ")",
+        f"{ind}state_ok = "
+        + " and ".join(f"XN{i} >= P[{ix[f'x_lo_{i}']}] and XN{i} <= P[{ix[f'x_hi_{i}']}]" for i in range(n)),
         f"{ind}rate_ok = EXN <= P[{ix['mon_excess']}]",
         *[f"{ind}MN{i} = dm{i} if moving else math.nan" for i in range(l)],
         f"{ind}RN = rate if known else math.nan",
-    ]  # fmt: skip
+    ]
     mon_lines = blk + mon
     reads = pr.reads_for(mon_lines, ind, ["Q_dt"])
     reads += [f"{ind}DB{i} = P[{ix[f'd_bound_{i}']}]" for i in range(l) if f"DB{i} = " not in "".join(reads)]
@@ -113,16 +120,17 @@ def observer_functions(pr: Printer, der: Derivation) -> list[str]:
         "@jitable",
         f"def monitor({args('XP', n)}, {args('XN', n)}, {args('U', m)}, {args('MD', l)}, EXC, P):",
         f'{ind}"""One period of the envelope monitor. Returns (d_meas.., excess, rate, assumptions_hold)."""',
-        *reads, *mon_lines,
+        *reads,
+        *mon_lines,
         f"{ind}return ({args('MN', l)}, EXN, RN, rate_ok and state_ok and bound_ok)",
         "",
-    ]  # fmt: skip
+    ]
     out += [
         "@jitable",
         f"def in_state_bounds({args('X', n)}, P):",
         f'{ind}"""The state is inside the bounds the guarantee is claimed for."""',
         f"{ind}return "
-        + " and ".join(f"X{i} >= P[{ix[f'x_lo_{i}']}] and X{i} <= P[{ix[f'x_hi_{i}']}]" for i in range(n)),  # fmt: skip
+        + " and ".join(f"X{i} >= P[{ix[f'x_lo_{i}']}] and X{i} <= P[{ix[f'x_hi_{i}']}]" for i in range(n)),
         "",
     ]
     if der.emergency is not None:
@@ -132,21 +140,23 @@ def observer_functions(pr: Printer, der: Derivation) -> list[str]:
             "@jitable",
             f"def emergency({args('X', n)}, P):",
             f'{ind}"""The declared input when no input meets every row (clipped to the input box)."""',
-            *pr.reads_for(blk, ind), *blk,
+            *pr.reads_for(blk, ind),
+            *blk,
             *[f"{ind}e{j} = min(max(e{j}, P[{ix[f'u_lo_{j}']}]), P[{ix[f'u_hi_{j}']}])" for j in range(m)],
             f"{ind}return ({args('e', m)},)",
             "",
-        ]  # fmt: skip
+        ]
     # the constant l g2 (for alpha_d, rho and the exact discretisation), from the parameters
     named = [(f"lg_{i}_{j}", pr.sub(der.LG[i, j])) for i in range(l) for j in range(l)]
     blk = pr.block(named, ind)
     out += [
         f"def lg_matrix({args('X', n)}, P):",
         f'{ind}"""l(x) g2(x) at x (l x l, row-major), from the parameters (plain Python: set-up only)."""',
-        *pr.reads_for(blk, ind), *blk,
+        *pr.reads_for(blk, ind),
+        *blk,
         f"{ind}return ({', '.join(f'lg_{i}_{j}' for i in range(l) for j in range(l))},)",
         "",
-    ]  # fmt: skip
+    ]
     return out
 
 

@@ -62,10 +62,13 @@ def rows_function(pr: Printer, der: Derivation, layer: str) -> list[str]:
         "@jitable",
         f"def rows_{layer}({sig}):",
         f'{ind}"""Layer {layer!r}: (h, a_0..a_{m - 1}, b, iota) of each barrier ({", ".join(der.barrier_names)})."""',
-        *reads, *pre, *body, *post,
+        *reads,
+        *pre,
+        *body,
+        *post,
         f"{ind}return ({', '.join(outs)},)",
         "",
-    ]  # fmt: skip
+    ]
 
 
 def iota_max(bi: int, l: int, ind: str) -> list[str]:

@@ -70,5 +70,13 @@ def nonnegative_float(text: str) -> float:
     return x
 
 
-__all__ = ["int_at_least", "nonnegative_float", "nonnegative_int", "positive_float", "positive_int", "prepare_out",
-           "prepare_out_file", "removed_on_error"]  # fmt: skip
+__all__ = [
+    "int_at_least",
+    "nonnegative_float",
+    "nonnegative_int",
+    "positive_float",
+    "positive_int",
+    "prepare_out",
+    "prepare_out_file",
+    "removed_on_error",
+]

@@ -28,7 +28,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="the benchmark task's held-out scenarios (ACC: leaders constant braking hwfet; quadrotor: winds "
         "mixed gusts shear); default: all of the run's task",
     )
-    parser.add_argument("--json", default=None, help="also write the aggregates to this JSON file")  # fmt: skip
+    parser.add_argument("--json", default=None, help="also write the aggregates to this JSON file")
     parser.add_argument(
         "--video",
         default=None,
@@ -94,22 +94,35 @@ def _run(args: argparse.Namespace) -> int:
     if args.json:
         from dopcbf_gym.io import atomic_write_json
 
-        atomic_write_json(args.json, {"run_dir": str(run_dir), "task": task.name, "layer": layer,
-                                      "roads": args.roads, "scenarios": out})  # fmt: skip
+        atomic_write_json(
+            args.json,
+            {"run_dir": str(run_dir), "task": task.name, "layer": layer, "roads": args.roads, "scenarios": out},
+        )
         print(f"wrote {args.json}")
     if args.video:
         from dopcbf_gym.video import record_comparison
 
         shielded = layer if layer != "none" else "dopcbf"
         gains = trained.get("gains") or task.filter_gains()
-        res = record_comparison(policy, args.video, ("none", shielded), seed=seeds[0],
-                                env_kwargs={"leader": scenarios[0]}, gains=gains, seconds=args.video_seconds,
-                                title=run_dir.name)  # fmt: skip
-        what = "; ".join(f"{k}: {e['steps']} steps, {e['violation_steps']} in violation, "
-                         f"{'a collision' if e['collision'] else 'no collision'}, {e['interventions']} interventions"
-                         for k, e in res.episodes.items())  # fmt: skip
-        print(f"wrote {res.path} ({res.frames} frames at {res.fps:g} fps, {res.width}x{res.height}, "
-              f"{res.bytes / 1e6:.2f} MB; road seed {seeds[0]}, leader {scenarios[0]}; {what})")  # fmt: skip
+        res = record_comparison(
+            policy,
+            args.video,
+            ("none", shielded),
+            seed=seeds[0],
+            env_kwargs={"leader": scenarios[0]},
+            gains=gains,
+            seconds=args.video_seconds,
+            title=run_dir.name,
+        )
+        what = "; ".join(
+            f"{k}: {e['steps']} steps, {e['violation_steps']} in violation, "
+            f"{'a collision' if e['collision'] else 'no collision'}, {e['interventions']} interventions"
+            for k, e in res.episodes.items()
+        )
+        print(
+            f"wrote {res.path} ({res.frames} frames at {res.fps:g} fps, {res.width}x{res.height}, "
+            f"{res.bytes / 1e6:.2f} MB; road seed {seeds[0]}, leader {scenarios[0]}; {what})"
+        )
     return 0
 
 

@@ -57,8 +57,13 @@ def docs_config(args: argparse.Namespace) -> dict:
     """What the measurement of the command line measures (not where it writes): the fingerprint of this is the
     table's ``config`` (:mod:`dopcbf_gym.provenance`)."""
     figures = list(dict.fromkeys(list(args.figures) + (["curves"] if args.curves else [])))
-    return {"figures": figures, "repeats": args.repeats, "quick": args.quick, "study_fn": args.study_fn,
-            "study_kwargs": args.study_kwargs}  # fmt: skip
+    return {
+        "figures": figures,
+        "repeats": args.repeats,
+        "quick": args.quick,
+        "study_fn": args.study_fn,
+        "study_kwargs": args.study_kwargs,
+    }
 
 
 def run(args: argparse.Namespace) -> int:

@@ -22,11 +22,16 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fields", type=positive_int, default=1000, help="seeded wind fields (episodes) per layer")
     parser.add_argument("--horizon", type=positive_float, default=30.0, help="episode length [s]")
     parser.add_argument("--seed", type=nonnegative_int, default=0, help="first generator's seed")
-    parser.add_argument("--layers", nargs="+", choices=LAYERS, default=list(QUADROTOR_ORDER),
-                        help="the layers compared")  # fmt: skip
+    parser.add_argument(
+        "--layers", nargs="+", choices=LAYERS, default=list(QUADROTOR_ORDER), help="the layers compared"
+    )
     parser.add_argument("--out", default="results/quadrotor", help="output directory")
-    parser.add_argument("--docs", default=None, help="also write the table into this Markdown file between its markers, "
-                        "and the figure to quadrotor/trajectories.png beside it")  # fmt: skip
+    parser.add_argument(
+        "--docs",
+        default=None,
+        help="also write the table into this Markdown file between its markers, "
+        "and the figure to quadrotor/trajectories.png beside it",
+    )
 
 
 def docs_config(args: argparse.Namespace):

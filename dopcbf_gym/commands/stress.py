@@ -34,18 +34,29 @@ def configure(parser: argparse.ArgumentParser) -> None:
         ("mismatches", "MISMATCH", tuple(MISMATCHES)),
     ):
         parser.add_argument(
-            f"--{name}", nargs="+", choices=options, default=list(options), metavar=metavar,
+            f"--{name}",
+            nargs="+",
+            choices=options,
+            default=list(options),
+            metavar=metavar,
             help=f"the {name} to run, of: {', '.join(options)}",
-        )  # fmt: skip
+        )
     parser.add_argument(
-        "--settings", nargs="+", choices=tuple(SETTINGS), default=list(SETTINGS), metavar="SETTING",
-        help="the filter settings to run, of: " + ", ".join(SETTINGS)
+        "--settings",
+        nargs="+",
+        choices=tuple(SETTINGS),
+        default=list(SETTINGS),
+        metavar="SETTING",
+        help="the filter settings to run, of: "
+        + ", ".join(SETTINGS)
         + " (default: the filter as it ships, certified gains and the robust fallback; undeclared: the same with roads "
         "hidden from the monitor; no_fallback: certified gains, fallback=None; paper: omega = 0, no fallback)",
-    )  # fmt: skip
+    )
     parser.add_argument("--seed", type=int, default=0, help="base seed (default: %(default)s)")
     parser.add_argument("--no-resume", action="store_true", help="recompute jobs already in --out")
-    parser.add_argument("--docs", default=None, help="also write the report's tables into this Markdown file between its markers")  # fmt: skip
+    parser.add_argument(
+        "--docs", default=None, help="also write the report's tables into this Markdown file between its markers"
+    )
 
 
 def docs_config(args: argparse.Namespace):
@@ -54,9 +65,15 @@ def docs_config(args: argparse.Namespace):
     from dopcbf_gym.stress import StressConfig
 
     return StressConfig(
-        episodes=args.episodes, horizon_s=args.horizon, families=tuple(args.families), agents=tuple(args.agents),
-        leaders=tuple(args.leaders), mismatches=tuple(args.mismatches), settings=tuple(args.settings), seed=args.seed,
-    )  # fmt: skip
+        episodes=args.episodes,
+        horizon_s=args.horizon,
+        families=tuple(args.families),
+        agents=tuple(args.agents),
+        leaders=tuple(args.leaders),
+        mismatches=tuple(args.mismatches),
+        settings=tuple(args.settings),
+        seed=args.seed,
+    )
 
 
 def run(args: argparse.Namespace) -> int:

@@ -163,6 +163,15 @@ def safe_start_gap(v: float, model: ACCModel, margin_m: float = SAFE_START_MARGI
 
 
 __all__ = [
-    "ENV_KEYS", "ENV_PRESETS", "GAP_RANGE_M", "SAFE_START_MARGIN_M", "SHIELDED_ID", "GradedACCConfig", "acc_observation",
-    "initial_gap", "initial_speed", "road_spec", "safe_start_gap",
-]  # fmt: skip
+    "ENV_KEYS",
+    "ENV_PRESETS",
+    "GAP_RANGE_M",
+    "SAFE_START_MARGIN_M",
+    "SHIELDED_ID",
+    "GradedACCConfig",
+    "acc_observation",
+    "initial_gap",
+    "initial_speed",
+    "road_spec",
+    "safe_start_gap",
+]

@@ -242,11 +242,26 @@ class GradedACCEnv(gym.Env):
         x = self._check_action(action)
         if self._compiled_road:  # compiled, on the road's knot table
             self._action[0] = x
-            K.step_rows(self._row, self._params, K.NO_FILTERS, self._pool, self._action, self._F, self._B, self._C,
-                        self._OB)  # fmt: skip
+            K.step_rows(
+                self._row, self._params, K.NO_FILTERS, self._pool, self._action, self._F, self._B, self._C, self._OB
+            )
         else:  # the same step in Python, for a road with no knot table
-            K.engine_row(self._row[0], self._params[0], K.NO_FILTER, K.NO_FILTER, K.SCRATCH, self.road, self._pool, x,
-                         False, self._F, self._B, self._C, self._OB, 0)  # fmt: skip
+            K.engine_row(
+                self._row[0],
+                self._params[0],
+                K.NO_FILTER,
+                K.NO_FILTER,
+                K.SCRATCH,
+                self.road,
+                self._pool,
+                x,
+                False,
+                self._F,
+                self._B,
+                self._C,
+                self._OB,
+                0,
+            )
         f = self._F[:, 0].tolist()
         self.D, self.v, self.s, self.v_lead, self.t = f[K.D_], f[K.V_], f[K.S_], f[K.V_LEAD], f[K.T_]
         self.u_prev = u = f[K.U_]
@@ -256,12 +271,27 @@ class GradedACCEnv(gym.Env):
             self._started = False  # the episode is over: reset before stepping again
             self._ended = True
         info = {
-            "cost": f[K.COST], "h_true": f[K.H_TRUE], "collision": collided, "theta": f[K.THETA],
-            "d": self.model.disturbance(f[K.THETA]), "D": self.D, "v": self.v, "v_lead": self.v_lead, "s": self.s,
-            "t": self.t, "u": u, "jerk": f[K.JERK], "headway": f[K.HEADWAY], "leader": self.plan.kind,
-            "reward_terms": {"efficiency": f[K.EFFICIENCY], "jerk": f[K.JERK_TERM], "collision": f[K.COLLISION_TERM],
-                             "alive": f[K.ALIVE_TERM]},
-        }  # fmt: skip
+            "cost": f[K.COST],
+            "h_true": f[K.H_TRUE],
+            "collision": collided,
+            "theta": f[K.THETA],
+            "d": self.model.disturbance(f[K.THETA]),
+            "D": self.D,
+            "v": self.v,
+            "v_lead": self.v_lead,
+            "s": self.s,
+            "t": self.t,
+            "u": u,
+            "jerk": f[K.JERK],
+            "headway": f[K.HEADWAY],
+            "leader": self.plan.kind,
+            "reward_terms": {
+                "efficiency": f[K.EFFICIENCY],
+                "jerk": f[K.JERK_TERM],
+                "collision": f[K.COLLISION_TERM],
+                "alive": f[K.ALIVE_TERM],
+            },
+        }
         if self.render_mode == "human":
             self.render()
         return self._OB[0].copy(), reward, collided, False, info

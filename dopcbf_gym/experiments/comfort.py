@@ -90,8 +90,15 @@ def ablation(
 
 def markdown(rows: list[dict[str, Any]]) -> str:
     """The generated table, and a line on where the paper's sign (DOp-CBF smoother) appears."""
-    head = ["leader", "sigma", "gains", "CLF weight p", "three-section [%]", "random roads: mean [%]",
-            "random roads smoother"]  # fmt: skip
+    head = [
+        "leader",
+        "sigma",
+        "gains",
+        "CLF weight p",
+        "three-section [%]",
+        "random roads: mean [%]",
+        "random roads smoother",
+    ]
     body = [
         [
             r["leader"],

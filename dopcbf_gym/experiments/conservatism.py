@@ -76,8 +76,16 @@ def conservatism(
 
 
 def markdown(rows: list[dict[str, Any]]) -> str:
-    head = ["roads", "setting", "mean gap [m]", "vs paper", "speed error [m/s]", "RMS jerk [m/s^3]", "min h_true [m]",
-            "roads violating"]  # fmt: skip
+    head = [
+        "roads",
+        "setting",
+        "mean gap [m]",
+        "vs paper",
+        "speed error [m/s]",
+        "RMS jerk [m/s^3]",
+        "min h_true [m]",
+        "roads violating",
+    ]
     body = [
         [
             f"{r['roads']} ({r['n_roads']:,})",

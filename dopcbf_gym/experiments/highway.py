@@ -214,15 +214,21 @@ def render_markdown(rows: list[dict], timing: dict | None, meta: dict) -> str:
             "each, variants in lockstep, medians):\n\n"
         )
         base = timing["none_ms"]
-        steps = [[name, f"{timing[f'{name}_ms']:.3f}", f"{timing[f'{name}_ms'] / base:.2f}"]
-                 for name in ("none", "dopcbf_osqp", "dopcbf_closed_form")]  # fmt: skip
+        steps = [
+            [name, f"{timing[f'{name}_ms']:.3f}", f"{timing[f'{name}_ms'] / base:.2f}"]
+            for name in ("none", "dopcbf_osqp", "dopcbf_closed_form")
+        ]
         out.write(markdown_table(["variant", "median step [ms]", "ratio to bare env"], steps, False, tight=True) + "\n")
     out.write(f"\nMachine: {meta['machine']}.\n")
     return out.getvalue()
 
 
-AGENT_LABELS = {"random": "random actions", "idm": "IDM driver", "linear": "linear driver",
-                "full_throttle": "full throttle"}  # fmt: skip
+AGENT_LABELS = {
+    "random": "random actions",
+    "idm": "IDM driver",
+    "linear": "linear driver",
+    "full_throttle": "full throttle",
+}
 LAYER_COLORS = {"none": "0.55", "dopcbf": "tab:blue", "docbf": "tab:red", "cbf": "tab:orange", "robust": "tab:purple"}
 LAYER_LABELS = {"none": "no filter", "dopcbf": "DOp-CBF", "docbf": "DO-CBF", "cbf": "regular CBF", "robust": "robust"}
 FIGURE_PANELS = (
@@ -244,8 +250,12 @@ def summary_figure(rows: list[dict], path: str | os.PathLike) -> str | os.PathLi
     layers = list(dict.fromkeys(r["layer"] for r in rows))
     by = {(r["scenario"], r["agent"], r["layer"]): r for r in rows}
     width = 0.8 / len(layers)
-    fig, axes = plt.subplots(1, len(FIGURE_PANELS), figsize=(5.2 * len(FIGURE_PANELS), max(3.2, 1.2 + 0.5 * len(groups) * len(layers))),
-                             sharey=True)  # fmt: skip
+    fig, axes = plt.subplots(
+        1,
+        len(FIGURE_PANELS),
+        figsize=(5.2 * len(FIGURE_PANELS), max(3.2, 1.2 + 0.5 * len(groups) * len(layers))),
+        sharey=True,
+    )
     for ax, (key, title) in zip(axes, FIGURE_PANELS, strict=True):
         top = 0.0
         for j, layer in enumerate(layers):
@@ -274,8 +284,9 @@ def summary_figure(rows: list[dict], path: str | os.PathLike) -> str | os.PathLi
         if key == "collisions":
             ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     axes[0].set_yticks(range(len(groups)))
-    axes[0].set_yticklabels([f"{sc} lane{'s' if sc == 'multi' else ''}\n{AGENT_LABELS.get(ag, ag)}" for sc, ag in groups],
-                            fontsize=8)  # fmt: skip
+    axes[0].set_yticklabels(
+        [f"{sc} lane{'s' if sc == 'multi' else ''}\n{AGENT_LABELS.get(ag, ag)}" for sc, ag in groups], fontsize=8
+    )
     axes[0].invert_yaxis()
     handles, labels = axes[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=9, frameon=False)
@@ -375,6 +386,18 @@ def run_highway(opts: HighwayOptions) -> str:
 
 
 __all__ = [
-    "AGENTS", "COLUMNS", "LAYERS", "SCENARIOS", "HighwayOptions", "config_hash", "make_env", "make_policy",
-    "render_markdown", "run_episode", "run_highway", "step_times", "summary_figure", "table_rows",
-]  # fmt: skip
+    "AGENTS",
+    "COLUMNS",
+    "LAYERS",
+    "SCENARIOS",
+    "HighwayOptions",
+    "config_hash",
+    "make_env",
+    "make_policy",
+    "render_markdown",
+    "run_episode",
+    "run_highway",
+    "step_times",
+    "summary_figure",
+    "table_rows",
+]

@@ -60,8 +60,16 @@ def _shade_sections(axes, sections, label_ax=None) -> None:
         for ax in axes:
             ax.axvspan(a, b, color=SECTION_COLORS[name], zorder=0, lw=0)
         if label_ax is not None:
-            label_ax.text((a + b) / 2, 0.96, name, transform=label_ax.get_xaxis_transform(), ha="center",
-                          va="top", fontsize=8, color="0.35")  # fmt: skip
+            label_ax.text(
+                (a + b) / 2,
+                0.96,
+                name,
+                transform=label_ax.get_xaxis_transform(),
+                ha="center",
+                va="top",
+                fontsize=8,
+                color="0.35",
+            )
 
 
 def three_section_figure(series: Mapping[str, Mapping[str, np.ndarray]], path) -> Path:
@@ -75,8 +83,14 @@ def three_section_figure(series: Mapping[str, Mapping[str, np.ndarray]], path) -
     # 0: the road (its own panel, so no barrier curve can be mistaken for it)
     ax[0].plot(ref["t"], np.degrees(ref["theta"]), color="k", lw=1.5, label="true grade")
     if "dopcbf" in series:
-        ax[0].plot(ref["t"], np.degrees(ref["theta_hat"]), color="tab:green", ls="--", lw=1.5,
-                   label="grade estimated by DOp-CBF's observer")  # fmt: skip
+        ax[0].plot(
+            ref["t"],
+            np.degrees(ref["theta_hat"]),
+            color="tab:green",
+            ls="--",
+            lw=1.5,
+            label="grade estimated by DOp-CBF's observer",
+        )
     ax[0].set_ylabel("road grade [deg]")
     ax[0].legend(fontsize=7, loc="lower left", framealpha=0.9)
     # 1-4: one curve per layer
@@ -88,8 +102,7 @@ def three_section_figure(series: Mapping[str, Mapping[str, np.ndarray]], path) -
         ax[4].plot(ts["t"], ts["u"], **kw)
     ax[1].axhline(0.0, color="k", lw=1.0)
     ax[1].set_ylabel("safety margin\nh_true [m]")
-    ax[1].text(0.995, 0.0, "below 0: unsafe ", transform=ax[1].get_yaxis_transform(), ha="right", va="top",
-               fontsize=7)  # fmt: skip
+    ax[1].text(0.995, 0.0, "below 0: unsafe ", transform=ax[1].get_yaxis_transform(), ha="right", va="top", fontsize=7)
     if "cbf" in series:
         ts = series["cbf"]
         bad = ts["h_true"] < 0
@@ -99,10 +112,15 @@ def three_section_figure(series: Mapping[str, Mapping[str, np.ndarray]], path) -
             # the label sits in the empty lower-left corner (all margins are positive before t0)
             ax[1].annotate(
                 f"regular CBF unsafe from t = {t0:.1f} s\n(it ignores the grade)",
-                xy=(t0, 0.0), xytext=(0.02, 0.08), textcoords="axes fraction", fontsize=8, ha="left", va="bottom",
+                xy=(t0, 0.0),
+                xytext=(0.02, 0.08),
+                textcoords="axes fraction",
+                fontsize=8,
+                ha="left",
+                va="bottom",
                 bbox={"boxstyle": "round", "fc": "white", "ec": COLORS["cbf"], "alpha": 0.95},
                 arrowprops={"arrowstyle": "->", "color": COLORS["cbf"]},
-            )  # fmt: skip
+            )
     ax[2].set_ylabel("gap to leader [m]")
     ax[3].set_ylabel("speed [m/s]")
     ax[4].set_ylabel("acceleration\napplied [m/s^2]")
@@ -113,14 +131,23 @@ def three_section_figure(series: Mapping[str, Mapping[str, np.ndarray]], path) -
         ax[5].plot(t, up_do, color=COLORS["docbf"], ls=STYLES["docbf"], lw=1.6)
         ax[5].plot(t, up_dop, color=COLORS["dopcbf"], lw=1.6)
         ax[5].fill_between(t, up_do, up_dop, where=up_dop > up_do, color=COLORS["dopcbf"], alpha=0.3, lw=0)
-        ax[5].text(0.01, 0.92, "shaded: extra room DOp-CBF leaves the controller", transform=ax[5].transAxes,
-                   fontsize=7, color=COLORS["dopcbf"], va="top")  # fmt: skip
+        ax[5].text(
+            0.01,
+            0.92,
+            "shaded: extra room DOp-CBF leaves the controller",
+            transform=ax[5].transAxes,
+            fontsize=7,
+            color=COLORS["dopcbf"],
+            va="top",
+        )
         ax[5].set_ylabel("largest acceleration\nthe filter allows [m/s^2]")
     ax[5].set_xlabel("time [s]")
     handles, labels = ax[1].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=9, frameon=False)
-    fig.suptitle("Three-section road (flat, downhill, uphill), constant leader: CLF controller behind each safety layer",
-                 fontsize=10)  # fmt: skip
+    fig.suptitle(
+        "Three-section road (flat, downhill, uphill), constant leader: CLF controller behind each safety layer",
+        fontsize=10,
+    )
     fig.tight_layout(rect=(0, 0.03, 1, 1))
     out = _save(fig, path)
     plt.close(fig)
@@ -174,15 +201,22 @@ def random_roads_figure(
         # the unsafe roads per layer: 14 of 1000 reads at a glance where 986 vs 1000 bars look equal
         layers = list(safe)
         unsafe = [safe[k][1] - safe[k][0] for k in layers]
-        bars = ax_safe.bar([LABELS.get(k, k) for k in layers], unsafe, color=[COLORS.get(k, "C0") for k in layers],
-                           edgecolor="k")  # fmt: skip
+        bars = ax_safe.bar(
+            [LABELS.get(k, k) for k in layers], unsafe, color=[COLORS.get(k, "C0") for k in layers], edgecolor="k"
+        )
         top = max([*unsafe, 1])
         for b, k, u in zip(bars, layers, unsafe, strict=True):
             xc = b.get_x() + b.get_width() / 2
             if u == 0:  # a zero is a result: draw it
                 ax_safe.plot([b.get_x(), b.get_x() + b.get_width()], [0, 0], color=COLORS.get(k, "C0"), lw=4)
-            ax_safe.annotate(f"{u} unsafe\n({safe[k][0]}/{safe[k][1]} safe)", (xc, u), xytext=(0, 4),
-                             textcoords="offset points", ha="center", fontsize=9)  # fmt: skip
+            ax_safe.annotate(
+                f"{u} unsafe\n({safe[k][0]}/{safe[k][1]} safe)",
+                (xc, u),
+                xytext=(0, 4),
+                textcoords="offset points",
+                ha="center",
+                fontsize=9,
+            )
         ax_safe.axhline(0.0, color="k", lw=1.0)
         if "roads_safe_fraction" in paper:
             n_paper = round((1 - paper["roads_safe_fraction"]) * max(safe[k][1] for k in layers))
@@ -197,16 +231,26 @@ def random_roads_figure(
     if n_roads:
         ax_imp.axvline(float(np.mean(x)), color="tab:blue", ls="--", lw=1.5, label=f"measured mean {np.mean(x):.1f} %")
     if "roads_improvement_mean_pct" in paper:
-        ax_imp.axvline(paper["roads_improvement_mean_pct"], color="k", ls=":", lw=1.5,
-                       label=f"paper's mean {paper['roads_improvement_mean_pct']:.1f} %")  # fmt: skip
+        ax_imp.axvline(
+            paper["roads_improvement_mean_pct"],
+            color="k",
+            ls=":",
+            lw=1.5,
+            label=f"paper's mean {paper['roads_improvement_mean_pct']:.1f} %",
+        )
     ax_imp.set_xlabel("how much smoother DOp-CBF is than DO-CBF\n(RMS du/dt improvement per road [%]; > 0: smoother)")
     ax_imp.set_ylabel("roads")
     ax_imp.set_title("comfort", fontsize=10)
     ax_imp.legend(fontsize=8)
     ax_imp.yaxis.set_major_locator(MaxNLocator(integer=True))
     for layer, vals in rms.items():
-        ax_rms.hist(np.asarray(vals, float), bins=min(40, max(5, n_roads // 5)), alpha=0.6, color=COLORS.get(layer),
-                    label=LABELS.get(layer, layer))  # fmt: skip
+        ax_rms.hist(
+            np.asarray(vals, float),
+            bins=min(40, max(5, n_roads // 5)),
+            alpha=0.6,
+            color=COLORS.get(layer),
+            label=LABELS.get(layer, layer),
+        )
     ax_rms.set_xlabel("RMS du/dt after warm-up [m/s^3] (lower: smoother)")
     ax_rms.set_ylabel("roads")
     ax_rms.set_title("comfort per layer", fontsize=10)

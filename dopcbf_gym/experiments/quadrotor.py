@@ -135,32 +135,62 @@ def run_study(cfg: QuadrotorStudyConfig, progress: Callable[[str], None] | None 
         rows.append(summary)
         traces[layer] = tr
         if progress:
-            progress(f"{layer}: {summary['violations']} violations, {summary['collisions']} collisions in "
-                     f"{summary['episodes']} episodes; median time to goal {summary['time_to_goal_median_s']:.2f} s")  # fmt: skip
+            progress(
+                f"{layer}: {summary['violations']} violations, {summary['collisions']} collisions in "
+                f"{summary['episodes']} episodes; median time to goal {summary['time_to_goal_median_s']:.2f} s"
+            )
     return {"config": fingerprint(_describe(cfg)), "rows": rows, "traces": traces}
 
 
 def _describe(cfg: QuadrotorStudyConfig) -> dict[str, Any]:
-    return {"fields": cfg.fields, "horizon_s": cfg.horizon_s, "seed": cfg.seed, "layers": cfg.layers, "kp": cfg.kp,
-            "kd": cfg.kd, "env": cfg.env}  # fmt: skip
+    return {
+        "fields": cfg.fields,
+        "horizon_s": cfg.horizon_s,
+        "seed": cfg.seed,
+        "layers": cfg.layers,
+        "kp": cfg.kp,
+        "kd": cfg.kd,
+        "env": cfg.env,
+    }
 
 
 def markdown(result: dict[str, Any], cfg: QuadrotorStudyConfig) -> str:
     """The study's table (generated)."""
-    header = ["layer", "episodes", "violations", "collisions", "min h_true [m]", "reached a goal [%]",
-              "time to first goal, median [s]", "goals in 30 s, mean", "path per goal [m]", "RMS jerk [m/s^3]",
-              "intervention rate", "infeasible steps"]  # fmt: skip
+    header = [
+        "layer",
+        "episodes",
+        "violations",
+        "collisions",
+        "min h_true [m]",
+        "reached a goal [%]",
+        "time to first goal, median [s]",
+        "goals in 30 s, mean",
+        "path per goal [m]",
+        "RMS jerk [m/s^3]",
+        "intervention rate",
+        "infeasible steps",
+    ]
 
     def f(x: float, spec: str) -> str:
         return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, spec)
 
     body = [
-        [LABELS[r["layer"]], f"{r['episodes']:,}", f"{r['violations']:,}", f"{r['collisions']:,}",
-         f(r["min_h_true_m"], ".3f"), f(r["reached_pct"], ".1f"), f(r["time_to_goal_median_s"], ".2f"),
-         f(r["goals_mean"], ".2f"), f(r["path_per_goal_m"], ".1f"), f(r["rms_jerk"], ".2f"),
-         f(r["intervention_rate"], ".3f"), f"{r['infeasible_steps']:,}"]
+        [
+            LABELS[r["layer"]],
+            f"{r['episodes']:,}",
+            f"{r['violations']:,}",
+            f"{r['collisions']:,}",
+            f(r["min_h_true_m"], ".3f"),
+            f(r["reached_pct"], ".1f"),
+            f(r["time_to_goal_median_s"], ".2f"),
+            f(r["goals_mean"], ".2f"),
+            f(r["path_per_goal_m"], ".1f"),
+            f(r["rms_jerk"], ".2f"),
+            f(r["intervention_rate"], ".3f"),
+            f"{r['infeasible_steps']:,}",
+        ]
         for r in result["rows"]
-    ]  # fmt: skip
+    ]
     k = cfg.env.params
     w = cfg.env.wind
     return (
@@ -196,8 +226,17 @@ def figure(result: dict[str, Any], cfg: QuadrotorStudyConfig, path: str | Path) 
         np.linspace(k["x_lo"] + 2, k["x_hi"] - 2, 14), np.linspace(k["z_lo"] + 0.7, k["z_hi"] - 0.7, 5)
     )
     w = np.array([wind(np.array([0.5 * cfg.horizon_s]), np.array([z]))[0] for z in zs.ravel()])
-    ax.quiver(xs.ravel(), zs.ravel(), w[:, 0], w[:, 1], color="tab:orange", alpha=0.6, scale=25, width=0.002,
-              label=f"wind at t = {0.5 * cfg.horizon_s:g} s")  # fmt: skip
+    ax.quiver(
+        xs.ravel(),
+        zs.ravel(),
+        w[:, 0],
+        w[:, 1],
+        color="tab:orange",
+        alpha=0.6,
+        scale=25,
+        width=0.002,
+        label=f"wind at t = {0.5 * cfg.horizon_s:g} s",
+    )
     colors = {"dopcbf": "tab:blue", "docbf": "tab:green", "robust": "tab:purple", "cbf": "tab:red", "none": "k"}
     for layer, traces in result["traces"].items():
         if traces:
@@ -208,8 +247,9 @@ def figure(result: dict[str, Any], cfg: QuadrotorStudyConfig, path: str | Path) 
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("z [m]")
-    ax.set_title(f"The first {cfg.horizon_s:g} s episode (wind field 0), the PD controller behind each layer",
-                 fontsize=9)  # fmt: skip
+    ax.set_title(
+        f"The first {cfg.horizon_s:g} s episode (wind field 0), the PD controller behind each layer", fontsize=9
+    )
     ax.legend(fontsize=7, loc="upper center", ncol=5, bbox_to_anchor=(0.5, -0.25))
     fig.tight_layout()
     out = atomic_save_figure(fig, path)
@@ -230,5 +270,13 @@ def write_results(result: dict[str, Any], cfg: QuadrotorStudyConfig, out: str | 
     ]
 
 
-__all__ = ["LABELS", "QuadrotorStudyConfig", "STUDY_LAYERS", "figure", "markdown", "run_layer", "run_study",
-           "write_results"]  # fmt: skip
+__all__ = [
+    "LABELS",
+    "QuadrotorStudyConfig",
+    "STUDY_LAYERS",
+    "figure",
+    "markdown",
+    "run_layer",
+    "run_study",
+    "write_results",
+]

@@ -169,8 +169,13 @@ def reproduce(opts: ReproduceOptions) -> dict[str, Any]:
             layer: run_experiment(opts.experiment(layer, dt=dt, solver="closed_form"), road=road).summary["rms_jerk"]
             for layer in ("docbf", "dopcbf")
         }
-        dt_check.append({"dt_s": dt, **{f"rms_jerk_{k}": v for k, v in rms.items()},
-                         "rms_improvement_pct": improvement_pct(rms["docbf"], rms["dopcbf"])})  # fmt: skip
+        dt_check.append(
+            {
+                "dt_s": dt,
+                **{f"rms_jerk_{k}": v for k, v in rms.items()},
+                "rms_improvement_pct": improvement_pct(rms["docbf"], rms["dopcbf"]),
+            }
+        )
     timing["three_section_and_sigma"] = time.perf_counter() - t0
     ts_runs = [*series.items(), *((f"dopcbf_sigma_{s:g}", ts) for s, ts in sigma_series)]
 
@@ -297,8 +302,9 @@ def reproduce(opts: ReproduceOptions) -> dict[str, Any]:
     plots.three_section_figure(series, out / "three_section.png")
     plots.sigma_figure(sigma_series, out / "sigma.png")
     safe = {k: (v["safe"], v["runs"]) for k, v in ((k, safety_counts(study["layers"][k])) for k in scfg.layers)}
-    plots.random_roads_figure(imp, {"docbf": rms_do, "dopcbf": rms_dop}, out / "random_roads.png", safe=safe,
-                              paper=PAPER)  # fmt: skip
+    plots.random_roads_figure(
+        imp, {"docbf": rms_do, "dopcbf": rms_dop}, out / "random_roads.png", safe=safe, paper=PAPER
+    )
     atomic_write_csv(out / "runs.csv", rows)
     atomic_write_timeseries_csv(out / "timeseries.csv", ts_runs, (*TIMESERIES_COLUMNS, "u_upper"))
     atomic_write_csv(out / "random_roads.csv", road_rows)

@@ -33,8 +33,21 @@ from dopcbf_gym.wrappers.safety_filter import SafetyFilter
 
 #: columns of the tidy time series (one row per control step)
 TIMESERIES_COLUMNS = (
-    "t", "s", "D", "v", "u", "u_agent", "theta", "theta_hat", "d_hat", "h", "h_true", "iota", "intervened", "feasible",
-)  # fmt: skip
+    "t",
+    "s",
+    "D",
+    "v",
+    "u",
+    "u_agent",
+    "theta",
+    "theta_hat",
+    "d_hat",
+    "h",
+    "h_true",
+    "iota",
+    "intervened",
+    "feasible",
+)
 
 #: gain presets of an experiment (as the filter's, :data:`~dopcbf_gym.envelope.GAIN_PRESETS`, with
 #: the road's own grade rate as the envelope's ``kappa_max``)
@@ -180,8 +193,15 @@ def build(cfg: ExperimentConfig, road: RoadProfile | None = None, gains: CBFGain
         if cfg.preset == "paper":  # the paper's omega = 0 is chosen on purpose here: no EnvelopeWarning
             warnings.simplefilter("ignore", EnvelopeWarning)
         # the paper's layers as the paper runs them (no fallback), unless the config asks for one
-        filt = SafetyFilter(env, layer=cfg.layer, gains=gains, solver=cfg.solver, timing=cfg.timing, envelope=envelope,
-                            fallback=cfg.fallback)  # fmt: skip
+        filt = SafetyFilter(
+            env,
+            layer=cfg.layer,
+            gains=gains,
+            solver=cfg.solver,
+            timing=cfg.timing,
+            envelope=envelope,
+            fallback=cfg.fallback,
+        )
     nominal = NominalController.behind(filt, cfg.clf)
     return env, filt, nominal, road, gains
 

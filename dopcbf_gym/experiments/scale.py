@@ -61,9 +61,13 @@ def aggregates(study: Mapping[str, Any]) -> dict[str, Any]:
         improvement[layer] = {
             "rms_jerk_pct": distribution(pct),
             "smoother_roads": int(np.sum(pct > 0)),
-            "rms_u_pct": {"n": u["n"], "mean": u["sum"] / u["n"] if u["n"] else math.nan, "min": u["min"],
-                          "max": u["max"]},
-        }  # fmt: skip
+            "rms_u_pct": {
+                "n": u["n"],
+                "mean": u["sum"] / u["n"] if u["n"] else math.nan,
+                "min": u["min"],
+                "max": u["max"],
+            },
+        }
     return {"baseline": study["baseline"], "layers": layers, "improvement": improvement}
 
 
@@ -143,9 +147,16 @@ def run_scale(
 
         t0 = time.perf_counter()
         runs[name] = run_study(
-            c, d, workers=opts.workers, progress=opts.progress, backend=opts.backend, address=opts.address,
-            detail=detail, desc=f"random roads ({c.roads:,})", on_chunk=count,
-        )  # fmt: skip
+            c,
+            d,
+            workers=opts.workers,
+            progress=opts.progress,
+            backend=opts.backend,
+            address=opts.address,
+            detail=detail,
+            desc=f"random roads ({c.roads:,})",
+            on_chunk=count,
+        )
         wall = time.perf_counter() - t0
         agg = aggregates(runs[name])
         steps = sum(v["steps"] for v in agg["layers"].values())
@@ -168,16 +179,24 @@ def run_scale(
         "reference_roads": ref_cfg.roads,
         "layers": list(cfg.layers),
         "parameters": {
-            "seed": cfg.seed, "preset": e.preset, "dt_s": e.dt, "horizon_s": e.horizon_s, "steps_per_road": e.steps,
-            "warmup_s": e.warmup_s, "workers": opts.workers or (os.cpu_count() or 1), "cpus": os.cpu_count(),
-            "backend": opts.backend, "omega": study["omega"], "kappa_max": study["kappa_max"],
+            "seed": cfg.seed,
+            "preset": e.preset,
+            "dt_s": e.dt,
+            "horizon_s": e.horizon_s,
+            "steps_per_road": e.steps,
+            "warmup_s": e.warmup_s,
+            "workers": opts.workers or (os.cpu_count() or 1),
+            "cpus": os.cpu_count(),
+            "backend": opts.backend,
+            "omega": study["omega"],
+            "kappa_max": study["kappa_max"],
             "fingerprint": study["fingerprint"],
         },
         "timing": timing,
         "study": study["aggregates"],
         "reference": ref["aggregates"],
         "agreement": agreement(ref["layers"], study["layers"]),
-    }  # fmt: skip
+    }
     res = jsonable(res)
     atomic_write_json(base / f"study_{roads}.json", res)
     atomic_write_text(base / f"study_{roads}.md", markdown(res))
@@ -227,9 +246,12 @@ def markdown(res: Mapping[str, Any]) -> str:
         ["wall time", _time(t_ref), _time(t)],
         ["filtered steps / s", _num(t_ref["steps_per_s"], "{:,.0f}"), _num(t["steps_per_s"], "{:,.0f}")],
         ["CPU time of the computed chunks, all workers (per road and layer)", _cpu(t_ref, res), _cpu(t, res)],
-        ["roads per chunk (checkpoint files)", f"{t_ref['chunk_size']:,} ({t_ref['chunks']})",
-         f"{t['chunk_size']:,} ({t['chunks']})"],
-    ]  # fmt: skip
+        [
+            "roads per chunk (checkpoint files)",
+            f"{t_ref['chunk_size']:,} ({t_ref['chunks']})",
+            f"{t['chunk_size']:,} ({t['chunks']})",
+        ],
+    ]
     for layer in res["layers"]:
         name = LABELS.get(layer, layer)
         a, b = (c["layers"][layer] for c in cols)
@@ -239,17 +261,27 @@ def markdown(res: Mapping[str, Any]) -> str:
 
         body += [
             row(f"{name}: roads with h_true >= 0 throughout and no collision", lambda x: _count(x["safe"], x["roads"])),
-            row(f"{name}: violating roads / violation steps / collisions",
-                lambda x: f"{x['violating']:,} / {x['violation_steps']:,} / {x['collisions']:,}"),
-            row(f"{name}: worst min h_true / earliest violation",
-                lambda x: f"{_num(x['min_h_true'], '{:.3f}', 'm')} / {_num(x['earliest_violation_s'], '{:.2f}', 's')}"),
-            row(f"{name}: mean RMS du/dt after warm-up (max)",
-                lambda x: f"{_num(x['rms_jerk_mean'], '{:.4f}')} ({_num(x['rms_jerk_max'], '{:.4f}')}) m/s^3"),
-            row(f"{name}: mean gap / min gap / top speed",
-                lambda x: f"{_num(x['mean_gap'], '{:.1f}', 'm')} / {_num(x['min_gap'], '{:.1f}', 'm')} / "
-                f"{_num(x['top_speed'], '{:.2f}', 'm/s')}"),
+            row(
+                f"{name}: violating roads / violation steps / collisions",
+                lambda x: f"{x['violating']:,} / {x['violation_steps']:,} / {x['collisions']:,}",
+            ),
+            row(
+                f"{name}: worst min h_true / earliest violation",
+                lambda x: f"{_num(x['min_h_true'], '{:.3f}', 'm')} / {_num(x['earliest_violation_s'], '{:.2f}', 's')}",
+            ),
+            row(
+                f"{name}: mean RMS du/dt after warm-up (max)",
+                lambda x: f"{_num(x['rms_jerk_mean'], '{:.4f}')} ({_num(x['rms_jerk_max'], '{:.4f}')}) m/s^3",
+            ),
+            row(
+                f"{name}: mean gap / min gap / top speed",
+                lambda x: (
+                    f"{_num(x['mean_gap'], '{:.1f}', 'm')} / {_num(x['min_gap'], '{:.1f}', 'm')} / "
+                    f"{_num(x['top_speed'], '{:.2f}', 'm/s')}"
+                ),
+            ),
             row(f"{name}: infeasible steps", lambda x: f"{x['infeasible_steps']:,}"),
-        ]  # fmt: skip
+        ]
     base = LABELS.get(res["study"]["baseline"], res["study"]["baseline"])
     for layer in res["study"]["improvement"]:
         name = LABELS.get(layer, layer)
@@ -257,8 +289,10 @@ def markdown(res: Mapping[str, Any]) -> str:
 
         def jerk(x: Mapping[str, Any]) -> str:
             d = x["rms_jerk_pct"]
-            return (f"{_num(d['mean'], '{:.2f}')} / {_num(d['median'], '{:.2f}')} "
-                    f"[{_num(d['min'], '{:.2f}')}, {_num(d['max'], '{:.2f}')}] %")  # fmt: skip
+            return (
+                f"{_num(d['mean'], '{:.2f}')} / {_num(d['median'], '{:.2f}')} "
+                f"[{_num(d['min'], '{:.2f}')}, {_num(d['max'], '{:.2f}')}] %"
+            )
 
         def rms_u(x: Mapping[str, Any]) -> str:
             d = x["rms_u_pct"]
@@ -266,10 +300,13 @@ def markdown(res: Mapping[str, Any]) -> str:
 
         body += [
             [f"RMS du/dt improvement of {name} over {base}, mean / median [min, max]", jerk(a), jerk(b)],
-            [f"roads where {name} is smoother than {base}", _count(a["smoother_roads"], a["rms_jerk_pct"]["n"]),
-             _count(b["smoother_roads"], b["rms_jerk_pct"]["n"])],
+            [
+                f"roads where {name} is smoother than {base}",
+                _count(a["smoother_roads"], a["rms_jerk_pct"]["n"]),
+                _count(b["smoother_roads"], b["rms_jerk_pct"]["n"]),
+            ],
             [f"RMS u improvement of {name} over {base}, mean [min, max]", rms_u(a), rms_u(b)],
-        ]  # fmt: skip
+        ]
     lines.append(markdown_table(head, body, right=False))
     ag = res["agreement"]
     m = min((v["roads"] for v in ag.values()), default=0)
@@ -279,16 +316,30 @@ def markdown(res: Mapping[str, Any]) -> str:
         f"{t['chunk_size']:,} vs {t_ref['chunk_size']:,} roads per batch), per-road summaries:",
         "",
     ]
-    head = ["layer", "roads", "max abs diff min_h_true", "max abs diff rms_jerk", "max abs diff over every float field",
-            "violation flags equal", "roads identical in every kept field"]  # fmt: skip
+    head = [
+        "layer",
+        "roads",
+        "max abs diff min_h_true",
+        "max abs diff rms_jerk",
+        "max abs diff over every float field",
+        "violation flags equal",
+        "roads identical in every kept field",
+    ]
     body = []
     for layer, v in ag.items():
         d = v["max_abs_diff"]
         worst = max(d.values(), default=0.0)
-        body.append([LABELS.get(layer, layer), f"{v['roads']:,}", _num(d.get("min_h_true"), "{:.3g}", "m"),
-                     _num(d.get("rms_jerk"), "{:.3g}", "m/s^3"), _num(worst, "{:.3g}"),
-                     _count(v["roads"] - v["differing_roads"]["any_violation"], v["roads"]),
-                     _count(v["identical_roads"], v["roads"])])  # fmt: skip
+        body.append(
+            [
+                LABELS.get(layer, layer),
+                f"{v['roads']:,}",
+                _num(d.get("min_h_true"), "{:.3g}", "m"),
+                _num(d.get("rms_jerk"), "{:.3g}", "m/s^3"),
+                _num(worst, "{:.3g}"),
+                _count(v["roads"] - v["differing_roads"]["any_violation"], v["roads"]),
+                _count(v["identical_roads"], v["roads"]),
+            ]
+        )
     lines.append(markdown_table(head, body, right=False))
     return "\n".join(lines) + "\n"
 

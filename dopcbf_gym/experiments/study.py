@@ -39,9 +39,22 @@ from dopcbf_gym.systems.acc import CBFGains
 
 #: the per-road summary fields the study keeps (all from :func:`summarize`)
 KEEP = (
-    "steps", "any_violation", "violation_steps", "first_violation_s", "collision", "min_h_true", "min_gap",
-    "mean_gap", "speed_error", "max_speed", "rms_jerk", "rms_jerk_g", "rms_u", "interventions", "infeasible_steps",
-)  # fmt: skip
+    "steps",
+    "any_violation",
+    "violation_steps",
+    "first_violation_s",
+    "collision",
+    "min_h_true",
+    "min_gap",
+    "mean_gap",
+    "speed_error",
+    "max_speed",
+    "rms_jerk",
+    "rms_jerk_g",
+    "rms_u",
+    "interventions",
+    "infeasible_steps",
+)
 #: aggregated over every road per layer (:func:`field_stats`): the kept fields and ``safe`` (no violation, no collision)
 STATS = (*KEEP, "safe")
 #: version of the chunk files' layout (part of the fingerprint: files of another layout are recomputed)
@@ -176,10 +189,18 @@ def run_chunk(cfg: StudyConfig, lo: int, hi: int, gains: CBFGains, detail: int |
         }
         improvement[layer] = {"rms_jerk_pct": pct["rms_jerk"], "rms_u_pct": field_stats(pct["rms_u"])}
     return jsonable(
-        {"lo": lo, "hi": hi, "omega": gains.omega, "kappa_max": gains.kappa_max, "baseline": cfg.layers[0],
-         "results": results, "stats": stats, "improvement": improvement,
-         "seconds": {"wall": time.perf_counter() - t0, "cpu": time.process_time() - c0}}
-    )  # fmt: skip
+        {
+            "lo": lo,
+            "hi": hi,
+            "omega": gains.omega,
+            "kappa_max": gains.kappa_max,
+            "baseline": cfg.layers[0],
+            "results": results,
+            "stats": stats,
+            "improvement": improvement,
+            "seconds": {"wall": time.perf_counter() - t0, "cpu": time.process_time() - c0},
+        }
+    )
 
 
 def _chunk_path(out_dir: Path, lo: int, hi: int) -> Path:
@@ -309,8 +330,16 @@ def run_study(
             rms_u = merge_stats(rms_u, c["improvement"][layer]["rms_u_pct"])
         pct = [x for c in chunks for x in c["improvement"][layer]["rms_jerk_pct"]]
         improvement[layer] = {"rms_jerk_pct": pct, "rms_u_pct": rms_u}
-    return {"gains": gains, "omega": gains.omega, "kappa_max": gains.kappa_max, "fingerprint": fp, "layers": layers,
-            "stats": stats, "improvement": improvement, "baseline": cfg.layers[0]}  # fmt: skip
+    return {
+        "gains": gains,
+        "omega": gains.omega,
+        "kappa_max": gains.kappa_max,
+        "fingerprint": fp,
+        "layers": layers,
+        "stats": stats,
+        "improvement": improvement,
+        "baseline": cfg.layers[0],
+    }
 
 
 __all__ = ["CHUNK_FORMAT", "KEEP", "STATS", "StudyConfig", "field_stats", "merge_stats", "run_chunk", "run_study"]

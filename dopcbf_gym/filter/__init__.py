@@ -34,7 +34,18 @@ from dopcbf_gym.filter.rows import PARALLEL_MIN_ROWS, FilterRows
 from dopcbf_gym.layers import FALLBACK_LAYERS
 
 __all__ = [
-    "AUTO_FALLBACK", "EnvelopeWarning", "FALLBACK_LAYERS", "Filter", "FilterConfig", "FilterRows", "FilterSetup",
-    "MONITOR_TOLERANCES", "PARALLEL_MIN_ROWS", "SOLVERS", "default_setup", "filter_info", "lyapunov_error_bound",
+    "AUTO_FALLBACK",
+    "EnvelopeWarning",
+    "FALLBACK_LAYERS",
+    "Filter",
+    "FilterConfig",
+    "FilterRows",
+    "FilterSetup",
+    "MONITOR_TOLERANCES",
+    "PARALLEL_MIN_ROWS",
+    "SOLVERS",
+    "default_setup",
+    "filter_info",
+    "lyapunov_error_bound",
     "resolve_fallback",
-]  # fmt: skip
+]

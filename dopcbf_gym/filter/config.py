@@ -131,6 +131,12 @@ def default_setup(system: DisturbedSystem, config: FilterConfig) -> FilterSetup:
 
 
 __all__ = [
-    "AUTO_FALLBACK", "EnvelopeWarning", "FilterConfig", "FilterSetup", "MONITOR_TOLERANCES", "SOLVERS",
-    "default_setup", "resolve_fallback",
-]  # fmt: skip
+    "AUTO_FALLBACK",
+    "EnvelopeWarning",
+    "FilterConfig",
+    "FilterSetup",
+    "MONITOR_TOLERANCES",
+    "SOLVERS",
+    "default_setup",
+    "resolve_fallback",
+]

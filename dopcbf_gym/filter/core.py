@@ -118,10 +118,14 @@ class Filter:
         out = np.empty((len(x), self.k * w))
         F.layer_rows(kind, x, d_hat, self.P, out)
         return {
-            F.BARRIERS[i]: {"h": out[:, i * w], "a": out[:, i * w + 1 : i * w + 1 + self.m],
-                            "b": out[:, i * w + self.m + 1], "iota": out[:, i * w + self.m + 2]}
+            F.BARRIERS[i]: {
+                "h": out[:, i * w],
+                "a": out[:, i * w + 1 : i * w + 1 + self.m],
+                "b": out[:, i * w + self.m + 1],
+                "iota": out[:, i * w + self.m + 2],
+            }
             for i in range(self.k)
-        }  # fmt: skip
+        }
 
     def new_rows(self, n: int) -> FilterRows:
         """:class:`~dopcbf_gym.filter.rows.FilterRows` of ``n`` rows of this filter."""

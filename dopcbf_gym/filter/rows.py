@@ -106,8 +106,22 @@ class FilterRows:
         flt = self.filter
         u = self.u if u is None else np.ascontiguousarray(u, dtype=np.float64).reshape(self.n, flt.m)
         x_new = np.ascontiguousarray(x_new, dtype=np.float64).reshape(self.n, flt.n)
-        self._observe_fn(self.x_obs, x_new, u, self.z, self.d_hat, self.error_bound, self.mon_d, self.mon_excess, self.mon_rate,
-           self.hold, self.declared_ok, check, flt.P, flt.PM)  # fmt: skip
+        self._observe_fn(
+            self.x_obs,
+            x_new,
+            u,
+            self.z,
+            self.d_hat,
+            self.error_bound,
+            self.mon_d,
+            self.mon_excess,
+            self.mon_rate,
+            self.hold,
+            self.declared_ok,
+            check,
+            flt.P,
+            flt.PM,
+        )
         self.x_obs[:] = x_new
 
     def decide_reference(self, x: np.ndarray, u_ref: np.ndarray, active: np.ndarray | None = None) -> None:
@@ -146,8 +160,14 @@ class FilterRows:
                 feasible = all(float(r["a"] @ ur) >= r["b"] for r in rows)
             imin = int(np.argmin([r["h"] for r in rows]))
             self.u[i] = u
-            self.out[i] = (feasible, bool(np.any(np.abs(u - ur) > flt.config.intervention_tol)), rows[imin]["h"],
-                           rows[imin]["iota"], imin, fb)  # fmt: skip
+            self.out[i] = (
+                feasible,
+                bool(np.any(np.abs(u - ur) > flt.config.intervention_tol)),
+                rows[imin]["h"],
+                rows[imin]["iota"],
+                imin,
+                fb,
+            )
         self.solve_time = time.perf_counter() - t0
 
     def _emergency(self, x: np.ndarray, A: np.ndarray, b: np.ndarray, ur: np.ndarray) -> np.ndarray:

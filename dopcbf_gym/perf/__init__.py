@@ -49,8 +49,9 @@ def _meta(repeats: int, quick: bool) -> dict[str, Any]:
     }
 
 
-def _jobs(repeats: int, quick: bool, out_dir: str, study: Callable[..., Any] | None,
-          study_kwargs: dict[str, Any] | None) -> dict[str, Callable[[], Any]]:  # fmt: skip
+def _jobs(
+    repeats: int, quick: bool, out_dir: str, study: Callable[..., Any] | None, study_kwargs: dict[str, Any] | None
+) -> dict[str, Callable[[], Any]]:
     """Each figure's measurement at the full or the ``quick`` sizes."""
     from dopcbf_gym.perf import cases, compile_time, ppo
 
@@ -65,7 +66,7 @@ def _jobs(repeats: int, quick: bool, out_dir: str, study: Callable[..., Any] | N
         "compile": lambda: compile_time.bench_compile(few),
         "study": lambda: cases.bench_study(
             few, 100 if quick else 1000, 200 if quick else 10_000, study=study, study_kwargs=study_kwargs
-        ),  # fmt: skip
+        ),
         "curves": lambda: ppo.ppo_curves(out_dir, total_steps=2048 if quick else 40_000),
     }
 
@@ -99,6 +100,14 @@ def run_benchmarks(
 
 
 __all__ = [
-    "DEFAULT_FIGURES", "FIGURES", "TARGETS", "Target", "format_table", "load_study", "run_benchmarks", "summary",
-    "target_rows", "write_json_atomic",
-]  # fmt: skip
+    "DEFAULT_FIGURES",
+    "FIGURES",
+    "TARGETS",
+    "Target",
+    "format_table",
+    "load_study",
+    "run_benchmarks",
+    "summary",
+    "target_rows",
+    "write_json_atomic",
+]

@@ -39,8 +39,12 @@ def scalar_envs() -> dict[str, Callable[[], Any]]:
     }
 
 
-def bench_scalar(repeats: int, steps: int, makers: dict[str, Callable[[], Any]] | None = None,
-                 step_time: Callable[[Any, int, Any], float] = T.per_step) -> dict[str, Any]:  # fmt: skip
+def bench_scalar(
+    repeats: int,
+    steps: int,
+    makers: dict[str, Callable[[], Any]] | None = None,
+    step_time: Callable[[Any, int, Any], float] = T.per_step,
+) -> dict[str, Any]:
     """(a) env step [us], raw and through ``gym.make``; (b) wrapper added time per step [us]; every step time
     also as a paired ratio to the CartPole step of the same repeat. ``makers``/``step_time``: what is timed
     and how (default :func:`scalar_envs`, :func:`~dopcbf_gym.perf.timing.per_step`)."""
@@ -120,8 +124,13 @@ def _batched_repeat(sizes: Sequence[int], work: int, scalar_steps: int) -> dict[
     return row
 
 
-def bench_batched(repeats: int, sizes: Sequence[int], work: int, scalar_steps: int,
-                  repeat: Callable[[Sequence[int], int, int], dict[str, float]] = _batched_repeat) -> dict[str, Any]:  # fmt: skip
+def bench_batched(
+    repeats: int,
+    sizes: Sequence[int],
+    work: int,
+    scalar_steps: int,
+    repeat: Callable[[Sequence[int], int, int], dict[str, float]] = _batched_repeat,
+) -> dict[str, Any]:
     """(c) the vector env with DOp-CBF (closed form) per env-step [us] at each ``N`` (``env.step``, full info;
     also with every info entry read), the engine alone, the speed-up over the scalar env + OSQP wrapper and the
     ratio to the CartPole step, each paired with the reference measured in the same repeat."""
@@ -170,8 +179,11 @@ def bench_resets(repeats: int, sizes: Sequence[int] = RESET_SIZES, steps_per_siz
             w, wo = reset_step_times(n, 2 * n, steps_per_size * 2 * n)
             w_ms.append(1e3 * statistics.median(w))
             wo_ms.append(1e3 * statistics.median(wo))
-        out[str(n)] = {"with_reset_ms": T.summary(w_ms), "without_ms": T.summary(wo_ms),
-                       "ratio": T.paired_ratio(w_ms, wo_ms)}  # fmt: skip
+        out[str(n)] = {
+            "with_reset_ms": T.summary(w_ms),
+            "without_ms": T.summary(wo_ms),
+            "ratio": T.paired_ratio(w_ms, wo_ms),
+        }
     return out
 
 
@@ -204,8 +216,13 @@ def load_study(spec: str) -> Callable[..., Any]:
     return fn
 
 
-def bench_study(repeats: int, n_roads: int, steps: int, study: Callable[..., Any] | None = None,
-                study_kwargs: dict[str, Any] | None = None) -> dict[str, Any]:  # fmt: skip
+def bench_study(
+    repeats: int,
+    n_roads: int,
+    steps: int,
+    study: Callable[..., Any] | None = None,
+    study_kwargs: dict[str, Any] | None = None,
+) -> dict[str, Any]:
     """(e) wall time of a many-road study (target: < 60 s at 1000 roads x 10,000 steps x 2 layers).
 
     Default: :func:`two_layer_study` on the batched engine with ``n_roads`` and ``steps``; pass
@@ -224,7 +241,19 @@ def bench_study(repeats: int, n_roads: int, steps: int, study: Callable[..., Any
 
 
 __all__ = [
-    "ACC_ENV", "BATCH_SIZES", "RESET_LEADER", "RESET_SIZES", "bench_batched", "bench_resets", "bench_scalar",
-    "bench_study", "load_study", "make_vector_env", "reset_step_times", "scalar_envs", "time_study",
-    "two_layer_study", "vector_step_time",
-]  # fmt: skip
+    "ACC_ENV",
+    "BATCH_SIZES",
+    "RESET_LEADER",
+    "RESET_SIZES",
+    "bench_batched",
+    "bench_resets",
+    "bench_scalar",
+    "bench_study",
+    "load_study",
+    "make_vector_env",
+    "reset_step_times",
+    "scalar_envs",
+    "time_study",
+    "two_layer_study",
+    "vector_step_time",
+]

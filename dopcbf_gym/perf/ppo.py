@@ -130,8 +130,9 @@ def scalar_sb3_vecenv(num_envs: int, layer: str | None, seed: int, solver: str =
     return vec
 
 
-def ppo_curves(out_dir: str, total_steps: int = 40_000, num_envs: int = 8, seed: int = 0,
-               layer: str = "dopcbf") -> dict[str, Any]:  # fmt: skip
+def ppo_curves(
+    out_dir: str, total_steps: int = 40_000, num_envs: int = 8, seed: int = 0, layer: str = "dopcbf"
+) -> dict[str, Any]:
     """Train PPO on the scalar baseline and on the batched engine (same seeds); save CSV + PNG curves."""
     import torch
     from stable_baselines3 import PPO
@@ -167,8 +168,11 @@ def ppo_curves(out_dir: str, total_steps: int = 40_000, num_envs: int = 8, seed:
         model.learn(total_steps, callback=cb)
         wall = time.perf_counter() - t0
         curves[name] = cb.rows
-        result[name] = {"final_ep_rew_mean": cb.rows[-1][1] if cb.rows else None, "wall_s": wall,
-                        "steps_per_s": model.num_timesteps / wall}  # fmt: skip
+        result[name] = {
+            "final_ep_rew_mean": cb.rows[-1][1] if cb.rows else None,
+            "wall_s": wall,
+            "steps_per_s": model.num_timesteps / wall,
+        }
     csv_path = os.path.join(out_dir, "ppo_curves.csv")
     lines = [f"{name},{ts},{r:.6f}\n" for name, rows in curves.items() for ts, r in rows]
     atomic_write_text(csv_path, "engine,timesteps,ep_rew_mean\n" + "".join(lines))

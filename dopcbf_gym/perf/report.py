@@ -40,7 +40,7 @@ def _targets() -> tuple[Target, ...]:
             f"VectorEnv step / N (gym.make_vec, full info), N={n} / CartPole step",
             ("batched", "ratio_to_cartpole", "venv", n),
             bound,
-        )  # fmt: skip
+        )
         for n, bound in (("1", 1.0), ("16", 0.15), ("1024", 0.04))
     )
     resets = tuple(
@@ -52,7 +52,7 @@ def _targets() -> tuple[Target, ...]:
             "scalar env + closed-form filter (gym.make) / CartPole step",
             ("scalar", "ratio_to_cartpole", "make_closed_form"),
             1.5,
-        ),  # fmt: skip
+        ),
         *venv,
         *resets,
         Target("first filtered step, scalar env (gym.make), empty cache", ("compile", "first_step_scalar_s"), 1.5, "s"),
@@ -61,7 +61,7 @@ def _targets() -> tuple[Target, ...]:
             ("compile", "first_step_vector_s"),
             1.5,
             "s",
-        ),  # fmt: skip
+        ),
         Target("kernel compile: warmup() of every kernel, empty cache", ("compile", "compile_s"), 5.0, "s"),
         Target("kernel cached load: warmup() of every kernel, same cache", ("compile", "load_s"), 0.3, "s"),
         Target("PPO, shipped config, DOp-CBF: env steps/s", ("ppo", "batched_dopcbf_steps_per_s"), 30_000, "/s", ">="),
@@ -71,7 +71,7 @@ def _targets() -> tuple[Target, ...]:
             0.05,
             "%",
             "<",
-        ),  # fmt: skip
+        ),
     )
 
 
@@ -164,8 +164,11 @@ SCALAR_LABELS = {
     "wrapped_closed_form": "env + closed-form wrapper",
     "make_closed_form": "gym.make env + closed-form filter",
 }
-PART_LABELS = {"venv": "VectorEnv step, full info", "venv_read": "VectorEnv step, every info entry read",
-               "engine": "engine only (diagnostic)"}  # fmt: skip
+PART_LABELS = {
+    "venv": "VectorEnv step, full info",
+    "venv_read": "VectorEnv step, every info entry read",
+    "engine": "engine only (diagnostic)",
+}
 TRAIN_LABELS = {
     "batched_dopcbf": "batched engine, DOp-CBF (closed form)",
     "batched_nofilter": "batched engine, no filter",
@@ -232,8 +235,13 @@ def _curves_rows(cu: dict[str, Any]) -> list[tuple[str, str]]:
 
 
 def _figures_lines(res: dict[str, Any]) -> list[str]:
-    makers = {"scalar": _scalar_rows, "batched": _batched_rows, "resets": _reset_rows, "study": _study_rows,
-              "curves": _curves_rows}  # fmt: skip
+    makers = {
+        "scalar": _scalar_rows,
+        "batched": _batched_rows,
+        "resets": _reset_rows,
+        "study": _study_rows,
+        "curves": _curves_rows,
+    }
     rows: list[tuple[str, str]] = [r for key, rows_of in makers.items() if key in res for r in rows_of(res[key])]
     return ["### Figures", "", *_md_table([("figure", "median [min, max]"), *rows]), ""] if rows else []
 
@@ -283,5 +291,14 @@ def format_table(res: dict[str, Any]) -> str:
     return "\n".join(lines).rstrip("\n")
 
 
-__all__ = ["PART_LABELS", "SCALAR_LABELS", "TARGETS", "TRAIN_LABELS", "Target", "fmt_value", "format_table",
-           "lookup", "target_rows"]  # fmt: skip
+__all__ = [
+    "PART_LABELS",
+    "SCALAR_LABELS",
+    "TARGETS",
+    "TRAIN_LABELS",
+    "Target",
+    "fmt_value",
+    "format_table",
+    "lookup",
+    "target_rows",
+]

@@ -144,6 +144,14 @@ def child_code_seconds(setup: str, timed: str, cache_dir: str, timeout: float = 
 
 
 __all__ = [
-    "REFERENCE_ENV", "child_code_seconds", "child_env", "child_seconds", "child_times", "load_avg", "paired_ratio",
-    "per_step", "reference_step_us", "summary",
-]  # fmt: skip
+    "REFERENCE_ENV",
+    "child_code_seconds",
+    "child_env",
+    "child_seconds",
+    "child_times",
+    "load_avg",
+    "paired_ratio",
+    "per_step",
+    "reference_step_us",
+    "summary",
+]

@@ -185,8 +185,16 @@ def three_section_table(st: Mapping[str, Any], rows: Sequence[Row]) -> str:
         ("rms_jerk", "{:.3f}"),
         ("intervention_rate", "{:.3f}"),
     )
-    head = ["agent", "episodes", "episodes with a violation [%]", "collisions", "min h_true [m]", "mean gap [m]",
-            "RMS jerk [m/s^3]", "intervention rate"]  # fmt: skip
+    head = [
+        "agent",
+        "episodes",
+        "episodes with a violation [%]",
+        "collisions",
+        "min h_true [m]",
+        "mean gap [m]",
+        "RMS jerk [m/s^3]",
+        "intervention rate",
+    ]
     body = []
     for row in rows:
         a = st.get(row.key, {}).get("extra", {}).get("three_section")

@@ -156,11 +156,29 @@ def lagrangian_table(task: Task, runs: Path, seeds: Sequence[int]) -> str:
         x = np.array([r[key] for r in rs], dtype=float)
         return f"{fmt.format(x.mean())} [{fmt.format(x.min())}, {fmt.format(x.max())}]"
 
-    body = [[VARIANT_BY_NAME[name].label, rs[0]["settings"], str(len(rs)), str(rs[0]["timesteps"]),
-             cell(rs, "final_cost", "{:.1f}"), cell(rs, "final_over_limit"), cell(rs, "oscillation"),
-             cell(rs, "slow_oscillation")] for name, rs in summ.items()]  # fmt: skip
-    head = ["variant", "multiplier", "runs", "env steps", "final cost per episode", "final / limit",
-            "oscillation (std / limit)", "slow oscillation"]  # fmt: skip
+    body = [
+        [
+            VARIANT_BY_NAME[name].label,
+            rs[0]["settings"],
+            str(len(rs)),
+            str(rs[0]["timesteps"]),
+            cell(rs, "final_cost", "{:.1f}"),
+            cell(rs, "final_over_limit"),
+            cell(rs, "oscillation"),
+            cell(rs, "slow_oscillation"),
+        ]
+        for name, rs in summ.items()
+    ]
+    head = [
+        "variant",
+        "multiplier",
+        "runs",
+        "env steps",
+        "final cost per episode",
+        "final / limit",
+        "oscillation (std / limit)",
+        "slow oscillation",
+    ]
     return md_table(head, body, right=[j > 1 for j in range(len(head))])
 
 

@@ -190,9 +190,18 @@ def study_job(params: dict[str, Any], job_dir: Path) -> dict[str, Any]:
 
 
 _TRAIN_EVAL_KEYS = {
-    "layer", "deploy_layer", "seed", "timesteps", "n_envs", "engine", "intervention_penalty", "env",
-    "gains", "eval_roads", "overrides",
-}  # fmt: skip
+    "layer",
+    "deploy_layer",
+    "seed",
+    "timesteps",
+    "n_envs",
+    "engine",
+    "intervention_penalty",
+    "env",
+    "gains",
+    "eval_roads",
+    "overrides",
+}
 
 
 def train_eval_job(params: dict[str, Any], job_dir: Path) -> dict[str, Any]:

@@ -10,9 +10,15 @@ from dopcbf_gym.io import atomic_save_figure
 
 #: metrics shown first when a sweep reports them (safety before comfort and return)
 PREFERRED = (
-    "violation_episodes_pct", "collision_episodes_pct", "violation_time_share", "min_h_true", "intervention_rate",
-    "mean_return", "rms_jerk", "mean_gap",
-)  # fmt: skip
+    "violation_episodes_pct",
+    "collision_episodes_pct",
+    "violation_time_share",
+    "min_h_true",
+    "intervention_rate",
+    "mean_return",
+    "rms_jerk",
+    "mean_gap",
+)
 
 
 def _metrics(rows: Sequence[dict[str, Any]], group_keys: Sequence[str], most: int) -> list[str]:

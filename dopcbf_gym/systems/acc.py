@@ -52,10 +52,20 @@ class ACCSystem(DisturbedSystem):
     inputs = ("u",)
     disturbances = ("d",)
     params = {
-        "T": 2.0, "mu_g": 0.8 * 9.81, "drag": 0.99428 / 1650.0, "u_min": -0.8 * 9.81, "u_max": 0.3 * 9.81,
-        "d_max": 9.81 * math.sin(0.2), "l": 3.0, "omega0": 0.0, "g_kappa": 9.81 * KAPPA_MAX_SHIPPED_ROADS,
-        "v_min": 0.0, "v_max": DEFAULT_V_MAX, "g": 9.81, "theta_max": 0.2,
-    }  # fmt: skip
+        "T": 2.0,
+        "mu_g": 0.8 * 9.81,
+        "drag": 0.99428 / 1650.0,
+        "u_min": -0.8 * 9.81,
+        "u_max": 0.3 * 9.81,
+        "d_max": 9.81 * math.sin(0.2),
+        "l": 3.0,
+        "omega0": 0.0,
+        "g_kappa": 9.81 * KAPPA_MAX_SHIPPED_ROADS,
+        "v_min": 0.0,
+        "v_max": DEFAULT_V_MAX,
+        "g": 9.81,
+        "theta_max": 0.2,
+    }
 
     @classmethod
     def from_vehicle(cls, params: VehicleParams | ACCModel) -> ACCSystem:
@@ -65,8 +75,16 @@ class ACCSystem(DisturbedSystem):
         if not isinstance(p, VehicleParams):
             raise TypeError(f"need VehicleParams or an ACCModel, got {type(params).__name__}")
         u_min, u_max = p.accel_bounds
-        return cls(T=p.reaction_time, mu_g=p.mu * p.g, drag=p.drag / p.mass, u_min=u_min, u_max=u_max,
-                   d_max=p.g * math.sin(p.theta_max), g=p.g, theta_max=p.theta_max)  # fmt: skip
+        return cls(
+            T=p.reaction_time,
+            mu_g=p.mu * p.g,
+            drag=p.drag / p.mass,
+            u_min=u_min,
+            u_max=u_max,
+            d_max=p.g * math.sin(p.theta_max),
+            g=p.g,
+            theta_max=p.theta_max,
+        )
 
     def f(self, x, k):
         return [x.v_lead - x.v, -k.drag * x.v**2, 0]
@@ -125,14 +143,22 @@ class ACCSystem(DisturbedSystem):
         from dopcbf_gym.filter import FilterSetup
 
         v = self.values
-        env = V.from_mapping(DesignEnvelope, DesignEnvelope(theta_max=v["theta_max"]) if config.envelope is None
-                             else config.envelope, "envelope")  # fmt: skip
+        env = V.from_mapping(
+            DesignEnvelope,
+            DesignEnvelope(theta_max=v["theta_max"]) if config.envelope is None else config.envelope,
+            "envelope",
+        )
         env.check_grip(self.mu)
         g = v["g"]
         gains = resolve_gains(config.gains, env, g)
         certified = warn_if_uncertified(gains, env, g, "SafetyFilter", stacklevel=5)
-        common = {"d_max": g * math.sin(env.theta_max), "theta_max": env.theta_max, "l": gains.observer_gain,
-                  "v_min": env.v_min, "v_max": env.v_max}  # fmt: skip
+        common = {
+            "d_max": g * math.sin(env.theta_max),
+            "theta_max": env.theta_max,
+            "l": gains.observer_gain,
+            "v_min": env.v_min,
+            "v_max": env.v_max,
+        }
         values = {**v, **common, "omega0": gains.omega, "g_kappa": g * gains.kappa_max}
         monitor = {**v, **common, "omega0": 0.0, "g_kappa": g * env.kappa_max}
         return FilterSetup(gains.general, values, monitor, certified, env, {"cbf_gains": gains})
@@ -348,6 +374,15 @@ def warn_if_uncertified(gains: CBFGains, envelope: DesignEnvelope, g: float, who
 
 
 __all__ = [
-    "ACCSystem", "CBFGains", "DEFAULT_V_MAX", "DesignEnvelope", "GAIN_PRESETS", "KAPPA_MAX_SHIPPED_ROADS", "certifies",
-    "preset_gains", "resolve_gains", "theta_from_disturbance", "warn_if_uncertified",
-]  # fmt: skip
+    "ACCSystem",
+    "CBFGains",
+    "DEFAULT_V_MAX",
+    "DesignEnvelope",
+    "GAIN_PRESETS",
+    "KAPPA_MAX_SHIPPED_ROADS",
+    "certifies",
+    "preset_gains",
+    "resolve_gains",
+    "theta_from_disturbance",
+    "warn_if_uncertified",
+]

@@ -71,12 +71,32 @@ class PlanarQuadrotor(DisturbedSystem):
     inputs = ("ax", "az")
     disturbances = ("wx", "wz")
     params = {
-        "drag": 0.3, "a_x": 4.0, "a_up": 4.0, "a_down": 4.0, "T": 0.3,
-        "brake_x": 3.0, "brake_up": 3.0, "brake_down": 3.0, "brake_obs": 2.5,
-        "x_lo": 0.0, "x_hi": 40.0, "z_lo": 0.0, "z_hi": 8.0, "ox": 20.0, "oz": 4.0, "r_obs": 1.5, "radius": 0.3,
-        "wx_max": 1.5, "wz_max": 1.0, "l_x": 3.0, "l_z": 3.0, "omega_t": 0.5, "k_s": 0.2, "v_max": 10.0,
+        "drag": 0.3,
+        "a_x": 4.0,
+        "a_up": 4.0,
+        "a_down": 4.0,
+        "T": 0.3,
+        "brake_x": 3.0,
+        "brake_up": 3.0,
+        "brake_down": 3.0,
+        "brake_obs": 2.5,
+        "x_lo": 0.0,
+        "x_hi": 40.0,
+        "z_lo": 0.0,
+        "z_hi": 8.0,
+        "ox": 20.0,
+        "oz": 4.0,
+        "r_obs": 1.5,
+        "radius": 0.3,
+        "wx_max": 1.5,
+        "wz_max": 1.0,
+        "l_x": 3.0,
+        "l_z": 3.0,
+        "omega_t": 0.5,
+        "k_s": 0.2,
+        "v_max": 10.0,
         "tau_brake": 0.5,
-    }  # fmt: skip
+    }
 
     default_gains = Gains(alpha=1.0, sigma=1.0, nu=1.0)
 
@@ -95,8 +115,9 @@ class PlanarQuadrotor(DisturbedSystem):
     def barriers(self, x, d, k):
         def braking(name, dist, nx, nz, a_b, worst):
             w = nx * x.vx + nz * x.vz  # velocity along the normal (negative: approaching)
-            return Barrier(name, h=dist + k.T * w, delta=w * _abs(w) / (2 * (a_b + nx * d.wx + nz * d.wz)),
-                           d_worst=worst)  # fmt: skip
+            return Barrier(
+                name, h=dist + k.T * w, delta=w * _abs(w) / (2 * (a_b + nx * d.wx + nz * d.wz)), d_worst=worst
+            )
 
         dx, dz = x.px - k.ox, x.pz - k.oz
         rho = _sqrt(dx * dx + dz * dz)
@@ -106,9 +127,15 @@ class PlanarQuadrotor(DisturbedSystem):
             braking("ceiling", k.z_hi - x.pz - k.radius, 0, -1, k.brake_down, [0, k.wz_max]),
             braking("wall_lo", x.px - k.x_lo - k.radius, 1, 0, k.brake_x, [-k.wx_max, 0]),
             braking("wall_hi", k.x_hi - x.px - k.radius, -1, 0, k.brake_x, [k.wx_max, 0]),
-            braking("obstacle", rho - k.r_obs - k.radius, dx / rho, dz / rho, k.brake_obs,
-                    [-wind * dx / rho, -wind * dz / rho]),
-        ]  # fmt: skip
+            braking(
+                "obstacle",
+                rho - k.r_obs - k.radius,
+                dx / rho,
+                dz / rho,
+                k.brake_obs,
+                [-wind * dx / rho, -wind * dz / rho],
+            ),
+        ]
 
     def omega(self, x, k):
         return k.omega_t + k.k_s * _sqrt(x.vx**2 + x.vz**2)

@@ -33,13 +33,30 @@ from dopcbf_gym.systems.acc import ACCSystem, theta_from_disturbance
 
 #: StepResult's names -> the kernel's float and flag entries (the filter's: ``None`` without a filter)
 _FLOATS = {
-    "reward": K.REWARD, "u": K.U_, "jerk": K.JERK, "efficiency_term": K.EFFICIENCY, "jerk_term": K.JERK_TERM,
-    "collision_term": K.COLLISION_TERM, "alive_term": K.ALIVE_TERM, "theta": K.THETA, "h_true": K.H_TRUE,
-}  # fmt: skip
-_FILTER_FLOATS = {"action_agent": K.ACTION_AGENT, "action_applied": K.ACTION_APPLIED, "u_agent": K.U_AGENT,
-                  "u_filter": K.U_FILTER, "h": K.H_, "iota": K.IOTA}  # fmt: skip
-_FILTER_BOOLS = {"intervened": K.INTERVENED, "feasible": K.FEASIBLE, "fallback_active": K.FALLBACK_ACTIVE,
-                 "assumptions_hold": K.HOLD}  # fmt: skip
+    "reward": K.REWARD,
+    "u": K.U_,
+    "jerk": K.JERK,
+    "efficiency_term": K.EFFICIENCY,
+    "jerk_term": K.JERK_TERM,
+    "collision_term": K.COLLISION_TERM,
+    "alive_term": K.ALIVE_TERM,
+    "theta": K.THETA,
+    "h_true": K.H_TRUE,
+}
+_FILTER_FLOATS = {
+    "action_agent": K.ACTION_AGENT,
+    "action_applied": K.ACTION_APPLIED,
+    "u_agent": K.U_AGENT,
+    "u_filter": K.U_FILTER,
+    "h": K.H_,
+    "iota": K.IOTA,
+}
+_FILTER_BOOLS = {
+    "intervened": K.INTERVENED,
+    "feasible": K.FEASIBLE,
+    "fallback_active": K.FALLBACK_ACTIVE,
+    "assumptions_hold": K.HOLD,
+}
 
 
 class StepResult:
@@ -268,8 +285,9 @@ class BatchedACC:
         given = self._osqp is not None
         if given:
             self._osqp_decisions(np.clip(action, -1.0, 1.0), np.ones(self.n, dtype=bool) if active is None else active)
-        done = K.step_rows(self.rows, self.params, self._fpp, self.pool.data, action, self.F, self.B, self.C, self.OB,
-                           given)  # fmt: skip
+        done = K.step_rows(
+            self.rows, self.params, self._fpp, self.pool.data, action, self.F, self.B, self.C, self.OB, given
+        )
         if done < 0:
             raise ValueError(f"actions must be finite, got {action[~np.isfinite(action)][:3]!r}")
         return done

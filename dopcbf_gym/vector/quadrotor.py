@@ -58,8 +58,14 @@ class BatchedQuadrotor:
     of its fields. Rows are (re)started with :meth:`set_rows`, each from its own generator.
     """
 
-    def __init__(self, n: int, config: QuadrotorConfig | dict | None = None, safety: Any = None,
-                 declared_wind: bool = True, **filter_overrides: Any) -> None:  # fmt: skip
+    def __init__(
+        self,
+        n: int,
+        config: QuadrotorConfig | dict | None = None,
+        safety: Any = None,
+        declared_wind: bool = True,
+        **filter_overrides: Any,
+    ) -> None:
         self.n = V.positive_int("n", n)
         self.config = V.from_mapping(QuadrotorConfig, config, "QuadrotorConfig")
         cfg = self.config
@@ -84,8 +90,13 @@ class BatchedQuadrotor:
         """The rows' states ``[px, pz, vx, vz]`` (N, 4)."""
         return np.concatenate([self.p, self.v], axis=1)
 
-    def set_rows(self, index: Any, rngs: list[np.random.Generator], starts: np.ndarray | None = None,
-                 goals: np.ndarray | None = None) -> None:  # fmt: skip
+    def set_rows(
+        self,
+        index: Any,
+        rngs: list[np.random.Generator],
+        starts: np.ndarray | None = None,
+        goals: np.ndarray | None = None,
+    ) -> None:
         """Restart the rows ``index`` (one generator each: the wind, start and goals are drawn from it)."""
         idx = np.atleast_1d(np.arange(self.n)[index])
         if len(rngs) != len(idx):
@@ -139,8 +150,7 @@ class BatchedQuadrotor:
         if self.rows is not None:
             self.rows.u_prev[:] = u  # the smoothing's u_prev: the input applied
         dist0 = np.linalg.norm(self.goal - self.p, axis=1)
-        self.p, self.v = plant_step(self.p, self.v, self.t, u, self.wind, slice(None), cfg.dt, cfg.substeps,
-                                    k["drag"])  # fmt: skip
+        self.p, self.v = plant_step(self.p, self.v, self.t, u, self.wind, slice(None), cfg.dt, cfg.substeps, k["drag"])
         self.t = self.t + cfg.dt
         if self.rows is not None:
             self.rows.observe(self.x, u_filter)
@@ -150,8 +160,13 @@ class BatchedQuadrotor:
         w = cfg.reward
         du = u - self.u_prev
         jerk_term = w.jerk * ((du[:, 0] / (2 * k["a_x"])) ** 2 + (du[:, 1] / (k["a_up"] + k["a_down"])) ** 2)
-        terms = {"alive": np.full(self.n, w.alive), "progress": w.progress * (dist0 - dist1), "goal": w.goal * reached,
-                 "jerk": -jerk_term, "collision": -w.collision * collided}  # fmt: skip
+        terms = {
+            "alive": np.full(self.n, w.alive),
+            "progress": w.progress * (dist0 - dist1),
+            "goal": w.goal * reached,
+            "jerk": -jerk_term,
+            "collision": -w.collision * collided,
+        }
         reward = sum(terms.values())
         penalty = 0.0 if self.safety is None else self.safety.intervention_penalty
         if penalty > 0.0 and intervened is not None:  # as SafetyFilter: per unit of the filter's change
@@ -162,8 +177,9 @@ class BatchedQuadrotor:
         jerk = np.linalg.norm(du, axis=1) / cfg.dt
         self.u_prev = u
         h_true, bar = self.true_barrier()
-        return QuadrotorStep(reward, collided, reached, h_true, bar, u, jerk, applied, intervened, feasible, fb, h,
-                             iota, terms)  # fmt: skip
+        return QuadrotorStep(
+            reward, collided, reached, h_true, bar, u, jerk, applied, intervened, feasible, fb, h, iota, terms
+        )
 
 
 __all__ = ["BatchedQuadrotor", "QuadrotorStep"]

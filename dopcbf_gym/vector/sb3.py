@@ -157,8 +157,9 @@ def make_sb3_vecenv(
     ``max_episode_steps`` (default: the registered episode length) and filter keys
     (``intervention_penalty``, ...).
     """
-    venv = native_vector_env(env_id, num_envs, safety=safety, autoreset_mode="SameStep", info="lean",
-                             **dict(env_kwargs or {}))  # fmt: skip
+    venv = native_vector_env(
+        env_id, num_envs, safety=safety, autoreset_mode="SameStep", info="lean", **dict(env_kwargs or {})
+    )
     vec = SB3VecEnv(venv)
     if seed is not None:
         vec.seed(int(seed))

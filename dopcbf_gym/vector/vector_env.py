@@ -17,14 +17,38 @@ from dopcbf_gym.vector.base import LazyInfo, RowsVectorEnv
 from dopcbf_gym.vector.engine import BatchedACC, filter_config
 
 #: the info's float and flag entries, by key (top level, ``reward_terms``, ``safety_filter``; lean)
-_TOP_F = {k: getattr(K, n) for k, n in (("cost", "COST"), ("h_true", "H_TRUE"), ("theta", "THETA"), ("D", "D_"),
-          ("v", "V_"), ("v_lead", "V_LEAD"), ("s", "S_"), ("t", "T_"), ("u", "U_"), ("jerk", "JERK"),
-          ("headway", "HEADWAY"))}  # fmt: skip
+_TOP_F = {
+    k: getattr(K, n)
+    for k, n in (
+        ("cost", "COST"),
+        ("h_true", "H_TRUE"),
+        ("theta", "THETA"),
+        ("D", "D_"),
+        ("v", "V_"),
+        ("v_lead", "V_LEAD"),
+        ("s", "S_"),
+        ("t", "T_"),
+        ("u", "U_"),
+        ("jerk", "JERK"),
+        ("headway", "HEADWAY"),
+    )
+}
 _TERMS = {"efficiency": K.EFFICIENCY, "jerk": K.JERK_TERM, "collision": K.COLLISION_TERM, "alive": K.ALIVE_TERM}
-_SF_F = {"disturbance_rate": K.RATE, "u_agent": K.U_AGENT, "u_applied": K.U_FILTER, "h": K.H_, "iota": K.IOTA,
-         "d_hat": K.D_HAT, "error_bound": K.ERROR_BOUND}  # fmt: skip
-_SF_B = {"assumptions_hold": K.HOLD, "declared_in_envelope": K.DECLARED, "intervened": K.INTERVENED,
-         "feasible": K.FEASIBLE}  # fmt: skip
+_SF_F = {
+    "disturbance_rate": K.RATE,
+    "u_agent": K.U_AGENT,
+    "u_applied": K.U_FILTER,
+    "h": K.H_,
+    "iota": K.IOTA,
+    "d_hat": K.D_HAT,
+    "error_bound": K.ERROR_BOUND,
+}
+_SF_B = {
+    "assumptions_hold": K.HOLD,
+    "declared_in_envelope": K.DECLARED,
+    "intervened": K.INTERVENED,
+    "feasible": K.FEASIBLE,
+}
 _LEAN_F = {"cost": K.COST, "h_true": K.H_TRUE, "jerk": K.JERK}
 
 
@@ -218,8 +242,12 @@ class GradedACCVectorEnv(RowsVectorEnv):
                 final_info, F0, B0 = self._full_info(mask)
                 step_out = F0, B0
                 self._restart(idx, [None] * len(idx), None)
-                extra = {"final_obs": final_obs, "_final_obs": mask, "final_info": final_info,
-                         "_final_info": mask.copy()}  # fmt: skip
+                extra = {
+                    "final_obs": final_obs,
+                    "_final_obs": mask,
+                    "final_info": final_info,
+                    "_final_info": mask.copy(),
+                }
             else:
                 self._pending = idx
                 if mode == AutoresetMode.NEXT_STEP:

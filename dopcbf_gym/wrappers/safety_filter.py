@@ -157,7 +157,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             reward = float(reward) - penalty * float(np.abs(np.asarray(action_applied) - agent).sum())
         info["safety_filter"] = filter_info(
             self.filter, rows, 0, action_agent, action_applied, u_agent, solve_time=solve_time
-        )  # fmt: skip
+        )
         if terminated or truncated:
             self._needs_reset = True
             self._ended = "terminated" if terminated else "truncated"
