@@ -10,7 +10,7 @@ from numba import prange
 from dopcbf_gym._jit import compiled, jitable
 from dopcbf_gym.qp import least_violation, project_rows
 
-DIGEST = '1201b980c543593e'
+DIGEST = 'e17bbfffef96ca30'
 SYSTEM = 'acc'
 STATES = ('D', 'v', 'v_lead')
 INPUTS = ('u',)

@@ -10,7 +10,7 @@ from numba import prange
 from dopcbf_gym._jit import compiled, jitable
 from dopcbf_gym.qp import least_violation, project_rows
 
-DIGEST = '59a35412cb53fe85'
+DIGEST = '605eac0d8007e77f'
 SYSTEM = 'quadrotor'
 STATES = ('px', 'pz', 'vx', 'vz')
 INPUTS = ('ax', 'az')
