@@ -361,17 +361,19 @@ class FolderCache(FunctionCache):
     reason (a truncated, empty or overwritten index or data file: a checksum that does not match, pickle
     errors, ``EOFError``, code numba rejects) is a cache miss: its files are removed, one warning per
     process names the folder, and the function is compiled and saved again. ``writable=False``: entries are
-    loaded, nothing is saved or removed."""
+    loaded, nothing is saved or removed. A parallel variant has files of its own (numba keys an entry by the
+    function and its signature only: the parallel code of a function compiled both ways would load serial)."""
 
-    def __init__(self, py_func: Any, folder: Path, writable: bool = True) -> None:
+    def __init__(self, py_func: Any, folder: Path, writable: bool = True, parallel: bool = False) -> None:
         # numba's Cache.__init__ with this cache's implementation (its locator) and sealed files
         self._folder, self._writable = Path(folder), writable
         self._name = repr(py_func)
         self._py_func = py_func
         self._impl = _FolderCacheImpl(py_func, self._folder)
         self._cache_path = self._impl.locator.get_cache_path()
+        self._base = self._impl.filename_base + ("-parallel" if parallel else "")
         stamp = self._impl.locator.get_source_stamp()
-        self._cache_file = _SealedCacheFile(self._cache_path, self._impl.filename_base, stamp)
+        self._cache_file = _SealedCacheFile(self._cache_path, self._base, stamp)
         self.enable()
 
     def load_overload(self, sig: Any, target_context: Any) -> Any:
@@ -400,7 +402,7 @@ class FolderCache(FunctionCache):
 
     def _discard(self) -> str:
         """Remove this function's index and data files; say what was done."""
-        base = self._impl.filename_base
+        base = self._base
         try:
             names = os.listdir(self._cache_path)
         except OSError:
@@ -429,7 +431,7 @@ def compiled(fn, parallel: bool = False, background: bool = True):
     directory, state = _cache_state()
     cached = state != "none" and os.path.isfile(inspect.getfile(fn))
     if cached:
-        dispatcher._cache = FolderCache(fn, directory, writable=state == "write")  # type: ignore[attr-defined]
+        dispatcher._cache = FolderCache(fn, directory, state == "write", parallel)  # type: ignore[attr-defined]
     return Kernel(dispatcher, background=background and state == "write", folder=directory if cached else None)
 
 
