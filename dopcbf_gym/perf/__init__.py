@@ -93,8 +93,13 @@ def run_benchmarks(
     repeats = min(repeats, 2) if quick else repeats
     res: dict[str, Any] = {"meta": _meta(repeats, quick)}
     jobs = _jobs(repeats, quick, out_dir, study, study_kwargs)
-    for f in tqdm(list(figures), desc="perf", disable=not progress):
-        res[f] = jobs[f]()
+    from dopcbf_gym._compiling import eager
+    from dopcbf_gym.kernel import warmup
+
+    with eager():  # steady state: every kernel compiled before it is timed (compiling is figure (f), elsewhere)
+        warmup()
+        for f in tqdm(list(figures), desc="perf", disable=not progress):
+            res[f] = jobs[f]()
     res["meta"]["load_avg_end"] = load_avg()
     return res
 
