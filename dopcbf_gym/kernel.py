@@ -11,7 +11,7 @@ monitor, leader), ``params`` (:data:`PARAMS`, one record: what every row shares)
 filter's and the monitor's constants stacked), ``pool`` (the roads' knots and leaders' schedules,
 :class:`~dopcbf_gym.pool.Pool`) and what a step reports, written in place (:func:`buffers`).
 
-Large batches run in parallel over the cores (:data:`PARALLEL_MIN_ROWS` rows or more); smaller
+Batches run in parallel over the cores from :data:`PARALLEL_MIN_ROWS` rows; smaller
 ones on one core, where thread start-up would cost more than it saves. The compiled code is cached
 on disk, under ``$DOPCBF_CACHE_DIR`` (default ``~/.cache/dopcbf_gym``), in a folder named by a
 digest of every source file it is compiled from, so that an edited formula is never served from
@@ -97,8 +97,8 @@ def buffers(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     )
 
 
-#: rows from which a step runs in parallel over the cores
-PARALLEL_MIN_ROWS = 512
+#: rows from which a step runs in parallel (2 cores, us a row-step: serial 0.76; parallel 0.90/0.66/0.37 at 32/64/256)
+PARALLEL_MIN_ROWS = 64
 
 
 # --- one row ------------------------------------------------------------------------------------
