@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import copy
 import importlib
+import os
 import sys
 from typing import Any
 
@@ -144,6 +145,9 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "_run", None):
         parser.print_help()
         return 2
+    # a command is a batch job (its workers inherit this): kernels compile first rather than run interpreted
+    # meanwhile, which suits an interactive first step, not a study of many rows (dopcbf_gym._compiling)
+    os.environ.setdefault("DOPCBF_JIT", "eager")
     try:
         return int(args._run(args) or 0)
     except KeyboardInterrupt as exc:
