@@ -147,7 +147,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     # a command is a batch job (its workers inherit this): kernels compile first rather than run interpreted
     # meanwhile, which suits an interactive first step, not a study of many rows (dopcbf_gym._compiling)
-    os.environ.setdefault("DOPCBF_JIT", "eager")
+    jit = os.environ.get("DOPCBF_JIT")
+    os.environ["DOPCBF_JIT"] = jit or "eager"
     try:
         return int(args._run(args) or 0)
     except KeyboardInterrupt as exc:
@@ -161,6 +162,9 @@ def main(argv: list[str] | None = None) -> int:
         msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         print(f"dopcbf {args.command}: error: {msg} (--debug shows the traceback)", file=sys.stderr)
         return 2
+    finally:
+        if jit is None:
+            os.environ.pop("DOPCBF_JIT", None)
 
 
 if __name__ == "__main__":
