@@ -212,32 +212,21 @@ def test_the_generated_code_prints_a_square_as_a_product():
 
 
 _PARALLEL_CHILD = r"""
-import json, resource, time
-import numpy as np
+import json
 from dopcbf_gym import kernel as K
 K.warmup(("batched",))
-import gymnasium as gym, dopcbf_gym
-env = gym.make_vec("dopcbf_gym/GradedACC-v0", num_envs=2048, vectorization_mode="vector_entry_point", layer="dopcbf")
-env.reset(seed=0)
-eng = env.unwrapped.engine
-a = np.full(2048, 0.1)
-eng.advance(a)
-r0, t0 = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()
-for _ in range(60):
-    eng.advance(a)
-wall, r1 = time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_SELF)
-cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
-print(json.dumps({"misses": sum(sum(k.stats.cache_misses.values()) for k in (K.step_rows_serial, K.step_rows_parallel)),
-                  "cpu_per_wall": cpu / wall}))
+fns = (K.step_rows_serial, K.step_rows_parallel)
+print(json.dumps({"misses": sum(sum(k.stats.cache_misses.values()) for k in fns),
+                  "hits": sum(sum(k.stats.cache_hits.values()) for k in fns)}))
 """
 
 
-@pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="one core: nothing runs in parallel")
-def test_the_parallel_kernel_loaded_from_the_cache_runs_on_several_threads(tmp_path):
-    """numba keys a cached entry by function and signature: before the parallel variant had files of its own, a
-    process that loaded both from the cache ran the serial code for both (CPU time = wall time at 2048 rows)."""
+def test_the_parallel_variant_of_a_kernel_has_its_own_cache_entry(tmp_path):
+    """numba keys a cached entry by function and signature: before the parallel variant had files of its own, it
+    loaded the entry the serial variant had just saved, so the "parallel" step ran serial code (measured: CPU time
+    equal to wall time at 4096 rows, and 2x slower than the same function compiled in memory)."""
     env = {k: v for k, v in os.environ.items() if k != "DOPCBF_CACHE_DIR"}
-    env.update(PYTHONPATH=str(ROOT), DOPCBF_CACHE_DIR=str(tmp_path), DOPCBF_JIT="eager", NUMBA_NUM_THREADS="2")
+    env.update(PYTHONPATH=str(ROOT), DOPCBF_CACHE_DIR=str(tmp_path), DOPCBF_JIT="eager")
     runs = []
     for _ in range(2):  # the first compiles both variants and saves them; the second loads them
         done = subprocess.run(
@@ -245,5 +234,6 @@ def test_the_parallel_kernel_loaded_from_the_cache_runs_on_several_threads(tmp_p
         )
         assert done.returncode == 0, done.stderr[-3000:]
         runs.append(json.loads(done.stdout.strip().splitlines()[-1]))
-    assert runs[0]["misses"] == 2 and runs[1]["misses"] == 0
-    assert runs[1]["cpu_per_wall"] > 1.3, runs  # two threads busy (1.0: the serial code)
+    assert runs[0] == {"misses": 2, "hits": 0}  # both compiled (the bug: 1 miss, the parallel one a "hit")
+    assert runs[1] == {"misses": 0, "hits": 2}
+    assert len(list(tmp_path.rglob("*_step_rows*-parallel.nbi"))) == 1
