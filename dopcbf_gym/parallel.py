@@ -10,6 +10,7 @@ pool is rebuilt for the rest. On Ray, tasks are retried on worker loss (``max_re
 from __future__ import annotations
 
 import os
+import sys
 import traceback
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -37,6 +38,16 @@ def _call(fn: Callable, arg: Any) -> tuple[bool, Any]:
         return True, fn(arg)
     except Exception as exc:  # reported, never raised: one bad job must not stop the sweep
         return False, f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}"
+
+
+def _worker_call(fn: Callable, arg: Any) -> tuple[bool, Any]:
+    """:func:`_call` in a worker process, on one thread: the workers are the parallelism (a numba parallel loop or
+    torch would otherwise start a thread per core in every worker; oversubscribed, OpenMP's threads spin)."""
+    os.environ["NUMBA_NUM_THREADS"] = "1"
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    if "numba" in sys.modules:
+        sys.modules["numba"].set_num_threads(1)
+    return _call(fn, arg)
 
 
 def map_jobs(
@@ -81,7 +92,7 @@ def _run_local(fn, args, workers: int, record) -> None:
     ctx = mp.get_context("spawn")  # safe with torch and threads in the parent
     suspects: list[int] = []
     with ProcessPoolExecutor(max_workers=min(workers, len(args)), mp_context=ctx) as pool:
-        futures = {pool.submit(_call, fn, a): i for i, a in enumerate(args)}
+        futures = {pool.submit(_worker_call, fn, a): i for i, a in enumerate(args)}
         not_done = set(futures)
         while not_done:
             done, not_done = wait(not_done, return_when=FIRST_COMPLETED)
@@ -96,7 +107,7 @@ def _run_local(fn, args, workers: int, record) -> None:
     for i in sorted(suspects):
         with ProcessPoolExecutor(max_workers=1, mp_context=ctx) as pool:
             try:
-                ok, val = pool.submit(_call, fn, args[i]).result()
+                ok, val = pool.submit(_worker_call, fn, args[i]).result()
                 record(JobOutcome(i, ok, val if ok else None, None if ok else val))
             except BrokenProcessPool:
                 record(JobOutcome(i, False, None, "the worker process died while running this job"))
@@ -114,7 +125,7 @@ def _run_ray(fn, args, address, max_retries, workers, record) -> None:
         elif workers:
             kwargs["num_cpus"] = workers
         ray.init(**kwargs)
-    remote = ray.remote(max_retries=max_retries)(_call)
+    remote = ray.remote(max_retries=max_retries)(_worker_call)
     refs = {remote.remote(fn, a): i for i, a in enumerate(args)}
     left = list(refs)
     while left:

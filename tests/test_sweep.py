@@ -197,3 +197,13 @@ def test_sweep_command_fails_before_creating_out(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "did you mean 'layer'" in err and "Traceback" not in err
     assert not out.exists()
+
+
+def test_local_workers_compute_on_one_thread_each():
+    """The workers are the parallelism: numba's parallel loops in every worker on every core would oversubscribe
+    them (a benchmark of 2 workers x 2 threads on 2 cores ran several times slower)."""
+    import numba
+
+    out = map_jobs(eval, ["__import__('numba').get_num_threads()"] * 2, workers=2)
+    assert [o.value for o in out] == [1, 1], out
+    assert numba.get_num_threads() == numba.config.NUMBA_NUM_THREADS  # the parent is left as it was
