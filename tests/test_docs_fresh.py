@@ -17,12 +17,9 @@ from dopcbf_gym import provenance as P
 ROOT = Path(__file__).resolve().parents[1]
 PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
 
-#: generated blocks committed before fingerprints existed whose command is too long for the change that
-#: introduced them; the lead stamps them by running the command. An entry must go once its block is stamped.
-AWAITING_STAMP: dict[str, str] = {
-    "scale-table": "a 100,000-road study",
-    "docs/vector-bench.md": "the full `dopcbf perf` (5 repeats of every figure)",
-}
+#: generated blocks that may carry no fingerprint yet, each with why (none: every block is stamped); an entry
+#: must go once its block is stamped (the test below says so)
+AWAITING_STAMP: dict[str, str] = {}
 #: whole generated files that are copied into docs/ by hand, not written there by a command (no fingerprint)
 COPIED = {
     "docs/reproduction/paper_vs_measured.md": "results/reproduce/paper_vs_measured.md of `dopcbf reproduce`",

@@ -106,10 +106,12 @@ print(json.dumps({"absent": False, "seconds": t2 - t0, "call_seconds": t2 - t1})
 
 def child_env(cache_dir: str) -> dict[str, str]:
     """The environment of a timing child: this ``dopcbf_gym`` first on the path, the cache in
-    ``cache_dir`` (``DOPCBF_CACHE_DIR``, and ``NUMBA_CACHE_DIR`` so no other numba cache is used)."""
+    ``cache_dir`` (``DOPCBF_CACHE_DIR``, and ``NUMBA_CACHE_DIR`` so no other numba cache is used), the default
+    compile mode (the ``dopcbf`` command's own ``DOPCBF_JIT=eager`` is not passed on)."""
     root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     path = os.pathsep.join(p for p in (root, os.environ.get("PYTHONPATH")) if p)
-    return dict(os.environ, PYTHONPATH=path, DOPCBF_CACHE_DIR=cache_dir, NUMBA_CACHE_DIR=cache_dir)
+    env = {k: v for k, v in os.environ.items() if k != "DOPCBF_JIT"}  # a new user's default compile mode
+    return dict(env, PYTHONPATH=path, DOPCBF_CACHE_DIR=cache_dir, NUMBA_CACHE_DIR=cache_dir)
 
 
 def child_times(module: str, call: str, cache_dir: str, timeout: float = 600.0) -> tuple[float, float] | None:
