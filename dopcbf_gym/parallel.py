@@ -9,10 +9,11 @@ pool is rebuilt for the rest. On Ray, tasks are retried on worker loss (``max_re
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 import traceback
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -38,6 +39,27 @@ def _call(fn: Callable, arg: Any) -> tuple[bool, Any]:
         return True, fn(arg)
     except Exception as exc:  # reported, never raised: one bad job must not stop the sweep
         return False, f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}"
+
+
+@contextlib.contextmanager
+def one_thread_workers() -> Iterator[None]:
+    """Worker processes started within inherit one compute thread each (read by numba and OpenMP at their import):
+    the workers are the parallelism; a numba parallel loop on every core in every worker oversubscribes them, and
+    OpenMP's waiting threads spin (a benchmark ran 3-4x slower)."""
+    saved = {k: os.environ.get(k) for k in _THREAD_VARS}
+    os.environ.update(dict.fromkeys(_THREAD_VARS, "1"))
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+#: the thread counts a worker gets (numba's parallel loops, torch's and numpy's OpenMP/BLAS pools)
+_THREAD_VARS = ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS")
 
 
 def _worker_call(fn: Callable, arg: Any) -> tuple[bool, Any]:
@@ -91,7 +113,7 @@ def _run_local(fn, args, workers: int, record) -> None:
 
     ctx = mp.get_context("spawn")  # safe with torch and threads in the parent
     suspects: list[int] = []
-    with ProcessPoolExecutor(max_workers=min(workers, len(args)), mp_context=ctx) as pool:
+    with one_thread_workers(), ProcessPoolExecutor(max_workers=min(workers, len(args)), mp_context=ctx) as pool:
         futures = {pool.submit(_worker_call, fn, a): i for i, a in enumerate(args)}
         not_done = set(futures)
         while not_done:

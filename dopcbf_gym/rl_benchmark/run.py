@@ -16,6 +16,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
+from dopcbf_gym.parallel import one_thread_workers
 from dopcbf_gym.rl_benchmark.spec import VARIANT_BY_NAME, VARIANTS, Row, Variant
 from dopcbf_gym.rl_benchmark.task import Task, get_task
 
@@ -135,7 +136,7 @@ def evaluate_all(
         for j in jobs:
             take(j, _eval_job(j))
     else:
-        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as ex:
+        with one_thread_workers(), ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as ex:
             futures = {ex.submit(_eval_job, j): j for j in jobs}
             for fut in as_completed(futures):
                 take(futures[fut], fut.result())
