@@ -76,27 +76,33 @@ def test_eager_mode_compiles_in_the_caller(tmp_path, monkeypatch):
         C.mode()
 
 
-# the shielded env for 300 steps of a fixed action sequence; with an empty cache and the background mode, the
+# the shielded env (fused) and the wrapper's own path for 300 steps of a fixed action sequence; with an empty cache and the background mode, the
 # first steps run interpreted and the rest compiled: the trajectory must be the compiled one, bit for bit
 _CHILD = r"""
 import hashlib, json, sys
 import numpy as np, gymnasium as gym, dopcbf_gym
 from dopcbf_gym import kernel as K, _compiling as C
-env = gym.make("dopcbf_gym/GradedACCShielded-v0", leader="mixed")
-obs, _ = env.reset(seed=4)
-rows = env.unwrapped.filter.rows
+from dopcbf_gym.envs.graded_acc import GradedACCEnv
+from dopcbf_gym.wrappers import SafetyFilter
+fused = gym.make("dopcbf_gym/GradedACCShielded-v0", leader="mixed")  # the filter in the env's kernel step
+generic = SafetyFilter(GradedACCEnv(leader="mixed"), fused=False)  # the wrapper's own loops
+envs = (fused, generic)
+h = hashlib.sha256()
+for env in envs:
+    h.update(env.reset(seed=4)[0].tobytes())
+rows = generic.rows
 kernels = (K.step_rows_serial, rows._decide_fn, rows._observe_fn)
-h = hashlib.sha256(obs.tobytes())
 actions = np.random.default_rng(0).uniform(-1, 1, size=(300, 1)).astype(np.float32)
 states = []
 for i, a in enumerate(actions):
-    obs, r, term, trunc, info = env.step(a)
-    h.update(obs.tobytes()); h.update(np.float64(r).tobytes()); h.update(np.float64(info["h_true"]).tobytes())
+    for env in envs:
+        obs, r, term, trunc, info = env.step(a)
+        h.update(obs.tobytes()); h.update(np.float64(r).tobytes()); h.update(np.float64(info["h_true"]).tobytes())
+        if term or trunc:
+            obs, _ = env.reset()
     states.append([k.state for k in kernels])
     if i == 150:
         C.wait_for_compiles(timeout=600)  # the rest of the run compiled
-    if term or trunc:
-        obs, _ = env.reset()
 print(json.dumps({"hash": h.hexdigest(), "first": states[0], "last": states[-1],
                   "misses": sum(sum(k.stats.cache_misses.values()) for k in kernels)}))
 """

@@ -233,7 +233,7 @@ class NominalController:
             dt=iface.control_period,
             solver="closed_form",
             use_observer=informed,
-            d_hat_source=(lambda: float(safety_filter.rows.d_hat[0, 0])) if informed else None,
+            d_hat_source=(lambda: float(safety_filter.d_hat[0])) if informed else None,
             state_source=lambda: tuple(iface.safety_state()),
         )
 

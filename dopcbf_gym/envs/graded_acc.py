@@ -25,6 +25,7 @@ from dopcbf_gym.envs.leaders import (
     draw_plan,
 )
 from dopcbf_gym.envs.rewards import RewardTerms
+from dopcbf_gym.filter.info import RowReport
 from dopcbf_gym.interface import piecewise_accel_to_action, piecewise_action_to_accel
 from dopcbf_gym.kernel import HEADWAY_OBS_CAP_S
 from dopcbf_gym.model import ACCModel
@@ -139,6 +140,12 @@ class GradedACCEnv(gym.Env):
         self._pool = np.zeros(1)
         self._action = np.zeros(1)  # the kernel's action argument
         self._compiled_road = False
+        #: the filter run inside this env's step (:meth:`fuse_filter`), with its parameter vectors ``(FP, FPM)``
+        self.fused_filter: Any = None
+        self._fpp = K.NO_FILTERS
+        self._d_hat = self._row["d_hat"]  # a view: the fused observer's estimate (1,)
+        self._f: list[float] = []  # the last report of the kernel (F[:, 0], B[:, 0] as lists; filter_report)
+        self._b: list[bool] = []
 
     # --- SafetyInterface -----------------------------------------------------------------
     @property
@@ -179,6 +186,33 @@ class GradedACCEnv(gym.Env):
     def input_to_action(self, u) -> np.ndarray:
         return np.array([piecewise_accel_to_action(float(u[0]), self._u_min, self._u_max)], dtype=np.float64)
 
+    # --- the filter inside the step (SafetyFilter's fused path) ---------------------------
+    def fuse_filter(self, flt: Any) -> bool:
+        """Run ``flt`` (a :class:`~dopcbf_gym.filter.Filter` of the ACC with the closed-form projection, as a
+        :class:`~dopcbf_gym.wrappers.SafetyFilter` around this env holds it) inside this env's compiled step:
+        the decision, the applied action, the observer and the envelope monitor are then the kernel's
+        (:func:`~dopcbf_gym.kernel.engine_row`, the batched env's step, bit for bit the wrapper's own path), its
+        state lives in this env's row and :meth:`filter_report` reads it. Returns False and changes nothing
+        when the kernel cannot run it (another system, OSQP, another period, a filter already fused)."""
+        if self.fused_filter is not None or flt.module is not K.F or flt.config.solver != "closed_form":
+            return False
+        if flt.dt != self.config.dt:
+            return False
+        self.fused_filter = flt
+        self._params = K.kernel_params(self.config, flt, flt.config.intervention_penalty, schedule=True)
+        self._fpp = np.stack([flt.P, flt.PM])
+        return True
+
+    def filter_report(self) -> tuple[RowReport, np.ndarray, float]:
+        """The fused filter's state now and its last decision (what :func:`~dopcbf_gym.filter.row_info` reads),
+        the action it applied (1,) and the agent's input ``u_ref`` [m/s^2] (after a reset: no decision)."""
+        f, b = self._f, self._b
+        rep = RowReport(
+            b[K.FEASIBLE], b[K.INTERVENED], f[K.H_], f[K.IOTA], int(self._C[K.BARRIER, 0]), b[K.FALLBACK_ACTIVE],
+            f[K.RATE], self._d_hat, b[K.HOLD], b[K.DECLARED], f[K.ERROR_BOUND], f[K.U_FILTER],
+        )  # fmt: skip
+        return rep, np.array([f[K.ACTION_APPLIED]]), f[K.U_AGENT]
+
     # --- Gymnasium API -------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         self.draw_episode(seed=seed, options=options)
@@ -193,6 +227,15 @@ class GradedACCEnv(gym.Env):
         r["knot_lo"], r["knot_n"], r["smooth"] = 0, k, False if table is None else table[2]
         r["lead_idx"], r["lead_lo"], r["lead_n"] = 0, 2 * k, len(plan.times)
         r["lead_min"], r["lead_max"] = plan.min_speed, plan.max_speed
+        flt = self.fused_filter
+        if flt is not None:  # the filter starts at d_hat = 0 (FilterRows.reset's, in the row)
+            K.start_filter(self._row, slice(None), flt, self.v, not self.disturbance_violations(flt.setup))
+            r = self._row[0]  # what the kernel reports of the filter's state (filter_report reads the report)
+            F, B = self._F[:, 0], self._B[:, 0]
+            F[K.D_HAT], F[K.ERROR_BOUND], F[K.RATE], B[K.HOLD], B[K.DECLARED] = (
+                r["d_hat"], r["error_bound"], r["mon_rate"], r["hold"], r["road_ok"]
+            )
+            self._f, self._b = self._F[:, 0].tolist(), self._B[:, 0].tolist()
         theta = road.grade(0.0)
         info = self._info(0.0, 0.0, False, RewardTerms(0.0, 0.0, 0.0, 0.0, 0.0), theta, self._h(theta))
         if self.render_mode == "human":
@@ -243,14 +286,14 @@ class GradedACCEnv(gym.Env):
         if self._compiled_road:  # compiled, on the road's knot table
             self._action[0] = x
             K.step_rows(
-                self._row, self._params, K.NO_FILTERS, self._pool, self._action, self._F, self._B, self._C, self._OB
+                self._row, self._params, self._fpp, self._pool, self._action, self._F, self._B, self._C, self._OB
             )
         else:  # the same step in Python, for a road with no knot table
             K.engine_row(
                 self._row[0],
                 self._params[0],
-                K.NO_FILTER,
-                K.NO_FILTER,
+                self._fpp[0],
+                self._fpp[1],
                 K.SCRATCH,
                 self.road,
                 self._pool,
@@ -262,11 +305,12 @@ class GradedACCEnv(gym.Env):
                 self._OB,
                 0,
             )
-        f = self._F[:, 0].tolist()
+        self._f = f = self._F[:, 0].tolist()  # what the kernel reported, as Python floats and bools
+        self._b = b = self._B[:, 0].tolist()
         self.D, self.v, self.s, self.v_lead, self.t = f[K.D_], f[K.V_], f[K.S_], f[K.V_LEAD], f[K.T_]
         self.u_prev = u = f[K.U_]
         reward = f[K.REWARD]
-        collided = bool(self._B[K.COLLISION, 0])
+        collided = b[K.COLLISION]
         if collided:
             self._started = False  # the episode is over: reset before stepping again
             self._ended = True

@@ -3,11 +3,65 @@
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from dopcbf_gym.filter.core import Filter
+
+
+class RowReport(NamedTuple):
+    """One row's filter state and decision as Python values: what :func:`row_info` reads (from
+    :class:`FilterRows`' arrays, or from a kernel that runs the filter inside an env's step)."""
+
+    feasible: bool
+    intervened: bool
+    h: float  # the tightest barrier at the decision [its units]
+    iota: float
+    barrier: int  # its index in the module's BARRIERS
+    fallback_active: bool
+    disturbance_rate: float  # NaN: unknown
+    d_hat: np.ndarray  # (l,)
+    hold: bool
+    declared_ok: bool
+    error_bound: float
+    u: Any  # the decision: a float (m = 1) or (m,)
+
+
+def row_info(
+    flt: Filter,
+    rep: RowReport,
+    action_agent: Any,
+    action_applied: Any,
+    u_agent: Any,
+    fresh: bool = False,
+    solve_time: float | None = None,
+) -> dict[str, Any]:
+    """``info["safety_filter"]`` of one row (Python scalars; see :func:`filter_info`)."""
+    fb = not fresh and rep.fallback_active
+    d_hat, rate = rep.d_hat, rep.disturbance_rate
+    info: dict[str, Any] = {
+        "layer": flt.layer,
+        "active_layer": flt.fallback if fb else flt.layer,
+        "assumptions_hold": rep.hold,
+        "declared_in_envelope": rep.declared_ok,
+        "disturbance_rate": None if math.isnan(rate) else rate,
+        "certified": flt.certified,
+        "action_agent": action_agent,
+        "action_applied": action_applied,
+        "u_agent": u_agent,
+        "u_applied": (0.0 if flt.m == 1 else np.zeros(flt.m)) if fresh else rep.u,
+        "intervened": False if fresh else rep.intervened,
+        "feasible": True if fresh else rep.feasible,
+        "h": math.nan if fresh else rep.h,
+        "iota": math.nan if fresh else rep.iota,
+        "barrier": None if fresh else flt.module.BARRIERS[rep.barrier],
+        "d_hat": float(d_hat[0]) if flt.l == 1 else d_hat.copy(),
+        "error_bound": rep.error_bound,
+        "solve_time": solve_time if flt.config.timing else None,
+    }
+    info.update(flt.system.info_extras(d_hat, flt.setup))
+    return info
 
 
 def filter_info(
@@ -33,35 +87,12 @@ def filter_info(
     names = flt.module.BARRIERS
     if i is not None:
         feasible, intervened, h, iota, barrier, fb = out[i].tolist()
-        rate = float(src.mon_rate[i])
-        d_hat = src.d_hat[i]
-        if fresh:
-            u_applied: Any = 0.0 if m == 1 else np.zeros(m)
-        else:
-            u_applied = float(src.u[i, 0]) if m == 1 else src.u[i].copy()
-        fb = not fresh and bool(fb)
-        info: dict[str, Any] = {
-            "layer": flt.layer,
-            "active_layer": flt.fallback if fb else flt.layer,
-            "assumptions_hold": bool(src.hold[i]),
-            "declared_in_envelope": bool(src.declared_ok[i]),
-            "disturbance_rate": None if math.isnan(rate) else rate,
-            "certified": flt.certified,
-            "action_agent": action_agent,
-            "action_applied": action_applied,
-            "u_agent": u_agent,
-            "u_applied": u_applied,
-            "intervened": False if fresh else bool(intervened),
-            "feasible": True if fresh else bool(feasible),
-            "h": math.nan if fresh else h,
-            "iota": math.nan if fresh else iota,
-            "barrier": None if fresh else names[int(barrier)],
-            "d_hat": float(d_hat[0]) if l == 1 else d_hat.copy(),
-            "error_bound": float(src.error_bound[i]),
-            "solve_time": solve_time if flt.config.timing else None,
-        }
-        info.update(flt.system.info_extras(d_hat, flt.setup))
-        return info
+        u = float(src.u[i, 0]) if m == 1 else src.u[i].copy()
+        report = RowReport(
+            bool(feasible), bool(intervened), h, iota, int(barrier), bool(fb), float(src.mon_rate[i]),
+            src.d_hat[i], bool(src.hold[i]), bool(src.declared_ok[i]), float(src.error_bound[i]), u,
+        )  # fmt: skip
+        return row_info(flt, report, action_agent, action_applied, u_agent, fresh, solve_time)
     n = len(src.hold)
     fresh = np.broadcast_to(np.asarray(fresh, dtype=bool), (n,))
     fb = out[:, 5].astype(bool) & ~fresh
@@ -90,4 +121,4 @@ def filter_info(
     return info
 
 
-__all__ = ["filter_info"]
+__all__ = ["RowReport", "filter_info", "row_info"]

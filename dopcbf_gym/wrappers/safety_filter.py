@@ -11,7 +11,17 @@ import gymnasium as gym
 import numpy as np
 
 from dopcbf_gym.filter import EnvelopeWarning, Filter, FilterConfig, filter_info
+from dopcbf_gym.filter.info import row_info
 from dopcbf_gym.interface import DeclaresDisturbance, SafetyInterface
+
+
+#: wrappers that pass actions to the env unchanged (a fused filter may sit above them)
+_PASS_THROUGH = (
+    gym.wrappers.TimeLimit,
+    gym.wrappers.OrderEnforcing,
+    gym.wrappers.PassiveEnvChecker,
+    gym.wrappers.RecordEpisodeStatistics,
+)
 
 
 class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
@@ -39,6 +49,13 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
     ``interface``: an :class:`~dopcbf_gym.interface.EnvInterface` for an env that does not implement
     the interface itself. The agent's action space is kept; the caller's action is never modified.
 
+    ``fused`` (default True): where the env can run this filter inside its own compiled step (it has
+    ``fuse_filter``, as the graded-road ACC env does for the closed-form projection) and every wrapper in
+    between passes actions through unchanged (``TimeLimit``, ``OrderEnforcing``, ``PassiveEnvChecker``,
+    ``RecordEpisodeStatistics``), the step is the env's: the same decision, observer and info bit for bit,
+    without the wrapper's Python round trips (not with rendering or ``timing=True``). ``False``: always the
+    wrapper's own path.
+
     ## Assumptions
     `info["safety_filter"]["assumptions_hold"]` is False while the envelope is exceeded: the env
     declares its disturbance outside it (:class:`~dopcbf_gym.interface.DeclaresDisturbance`; this also
@@ -61,9 +78,10 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         env: gym.Env,
         config: FilterConfig | dict[str, Any] | None = None,
         interface: Any = None,
+        fused: bool = True,
         **overrides: Any,
     ) -> None:
-        gym.utils.RecordConstructorArgs.__init__(self, config=config, interface=interface, **overrides)
+        gym.utils.RecordConstructorArgs.__init__(self, config=config, interface=interface, fused=fused, **overrides)
         super().__init__(env)
         iface = env.unwrapped if interface is None else interface.bind(env)
         if not isinstance(iface, SafetyInterface):
@@ -84,11 +102,27 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._base: Any = env.unwrapped
         #: a one-dimensional Box: its bounds as floats (the pass-through action is clipped without numpy)
         self._bounds1 = (float(box.low[0]), float(box.high[0])) if box is not None and box.shape == (1,) else None
+        #: the env that runs this filter in its own step (see ``fused``), or None
+        self.fused_env: Any = self._fuse() if fused and interface is None else None
+
+    def _fuse(self) -> Any:
+        """The unwrapped env, if it took this filter into its step (every wrapper between passes actions)."""
+        if self.config.timing or self.env.render_mode is not None:
+            return None
+        inner = self.env
+        while isinstance(inner, gym.Wrapper):
+            if type(inner) not in _PASS_THROUGH:
+                return None
+            inner = inner.env
+        fuse = getattr(inner, "fuse_filter", None)
+        return inner if fuse is not None and fuse(self.filter) else None
 
     # --- what studies read --------------------------------------------------------------------------
     @property
     def d_hat(self) -> np.ndarray:
         """The observer's estimate now (l,)."""
+        if self.fused_env is not None:
+            return self.fused_env.filter_report()[0].d_hat.copy()
         return self.rows.d_hat[0].copy()
 
     @property
@@ -98,12 +132,22 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         self._base.render_filter_state = {"layer": self.layer}  # a frame drawn during the reset: no decision yet
         obs, info = self.env.reset(seed=seed, options=options)
-        x = self.iface.safety_state()
-        self.rows.reset(0, x[None], self._declared_ok())
+        fused = self.fused_env
+        if fused is None:
+            x = self.iface.safety_state()
+            self.rows.reset(0, x[None], self._declared_ok())
+            src = self.rows
+        else:  # the env started the filter in its row; warn as the wrapper does
+            rep = fused.filter_report()[0]
+            if not rep.declared_ok:
+                self._declared_ok()
         self._needs_reset = False
         self._ended = None
         u0 = 0.0 if self.filter.m == 1 else np.zeros(self.filter.m)
-        info["safety_filter"] = filter_info(self.filter, self.rows, 0, None, None, u0, fresh=True)
+        if fused is None:
+            info["safety_filter"] = filter_info(self.filter, src, 0, None, None, u0, fresh=True)
+        else:
+            info["safety_filter"] = row_info(self.filter, rep, None, None, u0, fresh=True)
         self._base.render_filter_state = info["safety_filter"]  # what the env's frame shows
         return obs, info
 
@@ -131,6 +175,8 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
                     "call reset() to start a new episode"
                 )
             raise RuntimeError("SafetyFilter.step() called before reset()")
+        if self.fused_env is not None:
+            return self._fused_step(action)
         iface, rows = self.iface, self.rows
         action_agent = np.array(action, dtype=np.float64, copy=True)  # never touch the caller's array
         u_ref = iface.action_to_input(action_agent)  # validates shape and finiteness
@@ -158,6 +204,17 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         info["safety_filter"] = filter_info(
             self.filter, rows, 0, action_agent, action_applied, u_agent, solve_time=solve_time
         )
+        if terminated or truncated:
+            self._needs_reset = True
+            self._ended = "terminated" if terminated else "truncated"
+        return obs, reward, terminated, truncated, info
+
+    def _fused_step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
+        """The step when the env runs the filter (``fused``): the agent's action goes to the env unchanged."""
+        action_agent = np.array(action, dtype=np.float64, copy=True)  # never touch the caller's array
+        obs, reward, terminated, truncated, info = self.env.step(action_agent)
+        rep, applied, u_agent = self.fused_env.filter_report()
+        info["safety_filter"] = row_info(self.filter, rep, action_agent, applied, u_agent)
         if terminated or truncated:
             self._needs_reset = True
             self._ended = "terminated" if terminated else "truncated"
