@@ -196,7 +196,10 @@ class KnotRoad(RoadProfile):
             raise ValueError(
                 f"road grades must be in (-pi/2, pi/2) rad, got {th_arr[np.abs(th_arr) >= math.pi / 2][0]!r}"
             )
-        self.interpolation = V.choice("interpolation", interpolation, ("smooth", "linear"))
+        self._set(s_arr, th_arr, V.choice("interpolation", interpolation, ("smooth", "linear")), name, sections)
+
+    def _set(self, s_arr: np.ndarray, th_arr: np.ndarray, interpolation: str, name: str, sections: Any) -> None:
+        self.interpolation = interpolation
         self.name = name
         #: named stretches ``{name: (s_start, s_end)}`` [m] (the metrics report them apart)
         self.sections: dict[str, tuple[float, float]] = dict(sections or {})
@@ -204,12 +207,21 @@ class KnotRoad(RoadProfile):
         self.theta_knots = th_arr
         self._s = s_arr.tolist()
         self._th = th_arr.tolist()
+        self._range = (min(self._th), max(self._th))
         self._smooth = self.interpolation == "smooth"
         if len(s_arr) > 1:
             slopes = np.abs(np.diff(th_arr)) / np.diff(s_arr)
             self._rate = float(slopes.max()) * (_SMOOTHSTEP_MAX_SLOPE if self._smooth else 1.0)
         else:
             self._rate = 0.0
+
+    @classmethod
+    def _trusted(cls, s_arr: np.ndarray, th_arr: np.ndarray, name: str) -> KnotRoad:
+        """A smooth road from knots its maker built valid (float64 1-D, ``s`` increasing, ``abs(theta) < pi/2``):
+        the constructor without its checks (a reset draws one)."""
+        road = cls.__new__(cls)
+        road._set(s_arr, th_arr, "smooth", name, None)
+        return road
 
     @classmethod
     def from_elevation(
@@ -234,7 +246,7 @@ class KnotRoad(RoadProfile):
 
     @property
     def theta_range(self):
-        return (float(self.theta_knots.min()), float(self.theta_knots.max()))
+        return self._range
 
     @property
     def max_grade_rate(self):
@@ -306,12 +318,16 @@ def random_road(
     if abs(th) > theta_max:
         raise ValueError(f"start_grade={start_grade!r} exceeds theta_max={theta_max!r}")
     theta = [th]
+    floor = -theta_max
     for x in rng.uniform(0.0, 1.0, size=n - 1).tolist():  # Python floats: the same doubles, faster than numpy's
-        lo = max(-theta_max, th - jump)
-        hi = min(theta_max, th + jump)
+        lo, hi = th - jump, th + jump  # within reach of the previous knot, clipped to +-theta_max
+        if lo < floor:
+            lo = floor
+        if hi > theta_max:
+            hi = theta_max
         th = lo + (hi - lo) * x
         theta.append(th)
-    road = KnotRoad(np.arange(n) * seg, theta, name="random")
+    road = KnotRoad._trusted(np.arange(n) * seg, np.array(theta), "random")
     road._rate = min(road._rate, rate)  # exact by construction; avoid float round-up
     return road
 

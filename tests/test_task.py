@@ -68,7 +68,7 @@ def test_trace_leader_drives_the_schedule_exactly_at_the_samples():
 
 def test_trace_plan_interpolates_between_samples():
     plan = trace_plan([0.0, 10.0, 20.0], [0.0, 10.0, 0.0], offset=5.0)
-    assert plan.speed0 == 5.0 and plan.times[:2] == [5.0, 15.0] and plan.acc[:2] == [1.0, -1.0]
+    assert plan.speed0 == 5.0 and plan.times[:2].tolist() == [5.0, 15.0] and plan.acc[:2].tolist() == [1.0, -1.0]
     assert math.isinf(plan.times[-1]) and plan.acc[-1] == 0.0
 
 
@@ -76,7 +76,7 @@ def test_random_trace_offset_is_seeded_and_leaves_room_for_the_episode():
     lc = LeaderConfig.hwfet(window_s=100.0)
     p1 = draw_plan(lc, np.random.default_rng(3))
     p2 = draw_plan(lc, np.random.default_rng(3))
-    assert p1 == p2
+    assert p1.speed0 == p2.speed0 and np.array_equal(p1.times, p2.times) and np.array_equal(p1.acc, p2.acc)
     t, s = hwfet_trace()
     offsets = [765.0 - draw_plan(lc, np.random.default_rng(i)).times[-2] for i in range(50)]
     assert max(offsets) <= 665.0 + 1e-9 and min(offsets) >= 0.0 and np.std(offsets) > 50.0

@@ -48,8 +48,8 @@ class LeaderPlan(NamedTuple):
 
     kind: str
     speed0: float
-    times: list[float]
-    acc: list[float]
+    times: np.ndarray  # float64
+    acc: np.ndarray  # float64
     min_speed: float
     max_speed: float
 
@@ -176,7 +176,7 @@ class LeaderConfig:
 BRAKING_SEGMENTS = 1024
 
 
-def _braking_schedule(lc: LeaderConfig, rng: np.random.Generator) -> tuple[list[float], list[float]]:
+def _braking_schedule(lc: LeaderConfig, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """Switch times and accelerations of a braking leader, drawn as arrays (one call per quantity)."""
     k = BRAKING_SEGMENTS
     times = np.cumsum(rng.uniform(2.0, 6.0, k))
@@ -184,7 +184,7 @@ def _braking_schedule(lc: LeaderConfig, rng: np.random.Generator) -> tuple[list[
     acc = np.where(braking, rng.uniform(lc.brake_min, -1.0, k), rng.uniform(-0.5, 0.5, k))
     acc[0] = 0.0  # the first segment cruises
     times[-1] = math.inf
-    return times.tolist(), acc.tolist()
+    return times, acc
 
 
 def trace_plan(time: Sequence[float], speed: Sequence[float], offset: float) -> LeaderPlan:
@@ -194,17 +194,28 @@ def trace_plan(time: Sequence[float], speed: Sequence[float], offset: float) -> 
     schedule at every sample time (up to the control period's rounding of switch times).
     After the last sample the leader holds its speed.
     """
-    t = np.asarray(time, dtype=float)
-    s = np.asarray(speed, dtype=float)
+    t, s, slopes = _trace_table(tuple(time), tuple(speed))
     k = int(np.searchsorted(t, offset, side="right") - 1)
     k = min(max(k, 0), len(t) - 2)
     speed0 = float(np.interp(offset, t, s))
-    slopes = np.diff(s) / np.diff(t)
-    times = (t[k + 1 :] - offset).tolist()
-    acc = slopes[k:].tolist()
-    times.append(math.inf)
-    acc.append(0.0)
+    times = np.empty(len(t) - k)
+    times[:-1] = t[k + 1 :] - offset
+    times[-1] = math.inf
+    acc = np.empty(len(times))
+    acc[:-1] = slopes[k:]
+    acc[-1] = 0.0
     return LeaderPlan("trace", speed0, times, acc, 0.0, math.inf)
+
+
+@lru_cache(maxsize=32)
+def _trace_table(time: tuple[float, ...], speed: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A trace's samples as arrays and its slopes [m/s^2] (made once per trace: a reset plays it again)."""
+    t = np.array(time, dtype=float)
+    s = np.array(speed, dtype=float)
+    out = t, s, np.diff(s) / np.diff(t)
+    for a in out:
+        a.flags.writeable = False
+    return out
 
 
 def draw_plan(lc: LeaderConfig, rng: np.random.Generator) -> LeaderPlan:
@@ -214,7 +225,7 @@ def draw_plan(lc: LeaderConfig, rng: np.random.Generator) -> LeaderPlan:
         pick = lc.mix[int(rng.integers(len(lc.mix)))]
         return draw_plan(_mixed_pick(lc, pick), rng)
     if kind == "constant":
-        return LeaderPlan("constant", float(lc.speed), [math.inf], [0.0], 0.0, math.inf)
+        return LeaderPlan("constant", float(lc.speed), np.array([math.inf]), np.zeros(1), 0.0, math.inf)
     if kind == "braking":
         times, acc = _braking_schedule(lc, rng)
         return LeaderPlan("braking", float(lc.speed), times, acc, lc.min_speed, lc.max_speed)

@@ -231,47 +231,34 @@ class BatchedACC:
         scheduled = self.config.leader.kind != "constant"
         if scheduled and (lead_plans is None or len(lead_plans) != len(index)):
             raise ValueError(f"a {self.config.leader.kind!r} leader needs one LeaderPlan per row")
+        env = None if self.filter is None or not self.declared_roads else self.filter.setup.envelope
+        rows, pool, kinds = self.rows, self.pool, self.leader_kinds
         k = len(index)
-        knot_lo, knot_n, smooth = np.zeros(k, np.int64), np.zeros(k, np.int64), np.zeros(k, bool)
-        for j, (i, road) in enumerate(zip(index.tolist(), roads, strict=True)):
+        D, v, v_lead = (np.asarray(a, dtype=float).reshape(k).tolist() for a in (D, v, v_lead))
+        for j, i in enumerate(index.tolist()):  # one record at a time: a reset restarts a row or a few
+            road = roads[j]
             table = knot_table(road)
             if table is None:
                 raise TypeError("BatchedACC needs KnotRoad or ConstantGrade roads (the kernel's knot tables)")
-            self._road_seg[i] = seg = self.pool.put(table[:2], self._road_seg[i])
-            knot_lo[j], knot_n[j], smooth[j] = seg[0], len(table[0]), table[2]
+            self._road_seg[i] = seg = pool.put(table[:2], self._road_seg[i])
             self.roads.roads[i] = road
-        rows = self.rows
-        rows["knot_lo"][index], rows["knot_n"][index], rows["smooth"][index] = knot_lo, knot_n, smooth
-        rows["D"][index], rows["v"][index], rows["v_lead"][index] = D, v, v_lead
-        if lead_plans is not None:
-            self._set_schedules(index, lead_plans)
-        flt = self.filter
-        if flt is not None:
-            env = flt.setup.envelope
-            rows["road_ok"][index] = (
-                [not env.road_violations(*r.bounds()) for r in roads] if self.declared_roads else True
-            )
-        K.restart_rows(rows, self.params, self._fpp, self.pool.data, index, self.F, self.B, self.C, self.OB)
+            r = rows[i]
+            r["knot_lo"], r["knot_n"], r["smooth"] = seg[0], len(table[0]), table[2]
+            r["D"], r["v"], r["v_lead"] = D[j], v[j], v_lead[j]
+            if lead_plans is not None:
+                p = lead_plans[j]
+                self._lead_seg[i] = seg = pool.put((p.times, p.acc), self._lead_seg[i])
+                r["lead_lo"], r["lead_n"], r["lead_min"], r["lead_max"] = seg[0], len(p.times), p.min_speed, p.max_speed
+                if p.kind not in kinds:
+                    kinds.append(p.kind)
+                self.C[K.LEADER, i] = kinds.index(p.kind)
+            if env is not None:
+                r["road_ok"] = not env.road_violations(*road.bounds())
+            elif self.filter is not None:
+                r["road_ok"] = True
+        K.restart_rows(rows, self.params, self._fpp, pool.data, index, self.F, self.B, self.C, self.OB)
         if self._osqp is not None:
             self._osqp.reset(index, np.zeros((len(index), 3)))
-
-    def _set_schedules(self, index: np.ndarray, plans: Sequence[LeaderPlan]) -> None:
-        """Write the rows' schedules into the pool (each in its own segment, reused when it fits)."""
-        k = len(index)
-        lo, n = np.zeros(k, np.int64), np.zeros(k, np.int64)
-        codes = np.zeros(k, np.int64)
-        for j, (i, p) in enumerate(zip(index.tolist(), plans, strict=True)):
-            t, a = np.asarray(p.times, dtype=float), np.asarray(p.acc, dtype=float)
-            self._lead_seg[i] = seg = self.pool.put((t, a), self._lead_seg[i])
-            lo[j], n[j] = seg[0], len(t)
-            if p.kind not in self.leader_kinds:
-                self.leader_kinds.append(p.kind)
-            codes[j] = self.leader_kinds.index(p.kind)
-        rows = self.rows
-        rows["lead_lo"][index], rows["lead_n"][index] = lo, n
-        rows["lead_min"][index] = [p.min_speed for p in plans]
-        rows["lead_max"][index] = [p.max_speed for p in plans]
-        self.C[K.LEADER, index] = codes
 
     # --- one step -------------------------------------------------------------------------
     def advance(self, action: np.ndarray, active: np.ndarray | None = None) -> int:

@@ -201,9 +201,10 @@ class GradedACCVectorEnv(RowsVectorEnv):
             roads.append(env.road)
             plans.append(env.plan)
         self.engine.set_rows(index, np.array(D), np.array(v), np.array(vl), roads, plans)
-        if self._pending is not None:
-            left = self._pending[~np.isin(self._pending, index)]
-            self._pending = left if len(left) else None
+        if self._pending is not None:  # (np.isin costs some 50 us; these are a few rows)
+            restarted = set(index.tolist())
+            left = [i for i in self._pending.tolist() if i not in restarted]
+            self._pending = np.array(left, dtype=np.int64) if left else None
 
     def _step_rows(self, actions: np.ndarray, active: np.ndarray) -> tuple[np.ndarray, np.ndarray, Any]:
         raise NotImplementedError("GradedACCVectorEnv steps in step()")  # pragma: no cover
