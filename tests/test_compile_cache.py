@@ -22,7 +22,7 @@ from dopcbf_gym import _jit as J
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# a 200-step rollout of the filtered env (the scalar kernels), its observations hashed
+# 200-step rollouts of the filtered env, fused and through the wrapper's loops (the scalar kernels), hashed
 _CHILD = r"""
 import hashlib, json, warnings
 import numpy as np
@@ -32,12 +32,16 @@ with warnings.catch_warnings(record=True) as seen:
     import dopcbf_gym
     from dopcbf_gym import _jit as J, kernel as K
     from dopcbf_gym.systems._generated import acc as F
-    env = gym.make("dopcbf_gym/GradedACCShielded-v0", solver="closed_form")
-    obs, _ = env.reset(seed=0)
-    h = hashlib.sha256(np.asarray(obs).tobytes())
-    for _ in range(200):
-        obs, *_ = env.step(np.ones(1, np.float32))
+    from dopcbf_gym.envs.graded_acc import GradedACCEnv
+    from dopcbf_gym.wrappers import SafetyFilter
+    h = hashlib.sha256()
+    # the filter in the env's kernel step, and the wrapper's own loops
+    for env in (gym.make("dopcbf_gym/GradedACCShielded-v0"), SafetyFilter(GradedACCEnv(), fused=False)):
+        obs, _ = env.reset(seed=0)
         h.update(np.asarray(obs).tobytes())
+        for _ in range(200):
+            obs, *_ = env.step(np.ones(1, np.float32))
+            h.update(np.asarray(obs).tobytes())
 fns = (K.step_rows_serial, F.decide_loop("dopcbf", "robust", False), F.observe_rows_serial)
 print(json.dumps({
     "hash": h.hexdigest(), "dir": str(J.cache_dir()),

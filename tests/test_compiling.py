@@ -243,3 +243,29 @@ def test_the_parallel_variant_of_a_kernel_has_its_own_cache_entry(tmp_path):
     assert runs[0] == {"misses": 2, "hits": 0}  # both compiled (the bug: 1 miss, the parallel one a "hit")
     assert runs[1] == {"misses": 0, "hits": 2}
     assert len(list(tmp_path.rglob("*_step_rows*-parallel.nbi"))) == 1
+
+
+def test_background_compiles_of_several_processes_compile_a_kernel_once(tmp_path):
+    """Two processes' compile workers for the same kernel and one empty cache (a SubprocVecEnv starts one per
+    env): they take turns on the folder's lock, so one compiles and the other loads what it saved."""
+    import pickle
+
+    from dopcbf_gym import roads
+
+    disp = roads.knot_grade_many.dispatcher
+    args = (np.array([0.0, 1.0]), np.zeros(2), True, np.zeros(1), np.zeros(1))
+    spec = [(roads.__name__, roads.__file__, "_knot_grade_many", False, tuple(disp.typeof_pyval(a) for a in args))]
+    jobs = tmp_path / "jobs"
+    jobs.mkdir()
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "DOPCBF_CACHE_DIR": str(tmp_path / "cache"), "DOPCBF_JIT": "eager"}
+    procs = []
+    for k in range(2):
+        job = jobs / f"jobs-{k}.pkl"
+        job.write_bytes(pickle.dumps(spec))
+        cmd = [sys.executable, "-m", "dopcbf_gym._compile_worker", str(job)]
+        procs.append(subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+    outs = [p.communicate(timeout=600) for p in procs]
+    assert all(p.returncode == 0 for p in procs), [err[-2000:] for _, err in outs]
+    done = sorted(json.loads(out.strip().splitlines()[-1])["compiled"] for out, _ in outs)
+    assert done == [0, 1], outs  # compiled once, loaded once
+    assert not list(jobs.glob("jobs-*.pkl"))  # each worker removed its job file

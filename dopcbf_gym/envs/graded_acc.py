@@ -24,7 +24,6 @@ from dopcbf_gym.envs.acc_config import (
 from dopcbf_gym.envs.leaders import (
     draw_plan,
 )
-from dopcbf_gym.envs.rewards import RewardTerms
 from dopcbf_gym.filter.info import RowReport
 from dopcbf_gym.interface import piecewise_accel_to_action, piecewise_action_to_accel
 from dopcbf_gym.kernel import HEADWAY_OBS_CAP_S
@@ -237,7 +236,7 @@ class GradedACCEnv(gym.Env):
             )
             self._f, self._b = self._F[:, 0].tolist(), self._B[:, 0].tolist()
         theta = road.grade(0.0)
-        info = self._info(0.0, 0.0, False, RewardTerms(0.0, 0.0, 0.0, 0.0, 0.0), theta, self._h(theta))
+        info = self._info(0.0, 0.0, False, (0.0, 0.0, 0.0, 0.0), theta, self._h(theta))
         if self.render_mode == "human":
             self.render()
         return self._obs(), info
@@ -314,28 +313,8 @@ class GradedACCEnv(gym.Env):
         if collided:
             self._started = False  # the episode is over: reset before stepping again
             self._ended = True
-        info = {
-            "cost": f[K.COST],
-            "h_true": f[K.H_TRUE],
-            "collision": collided,
-            "theta": f[K.THETA],
-            "d": self.model.disturbance(f[K.THETA]),
-            "D": self.D,
-            "v": self.v,
-            "v_lead": self.v_lead,
-            "s": self.s,
-            "t": self.t,
-            "u": u,
-            "jerk": f[K.JERK],
-            "headway": f[K.HEADWAY],
-            "leader": self.plan.kind,
-            "reward_terms": {
-                "efficiency": f[K.EFFICIENCY],
-                "jerk": f[K.JERK_TERM],
-                "collision": f[K.COLLISION_TERM],
-                "alive": f[K.ALIVE_TERM],
-            },
-        }
+        terms = (f[K.EFFICIENCY], f[K.JERK_TERM], f[K.COLLISION_TERM], f[K.ALIVE_TERM])
+        info = self._info(u, f[K.JERK], collided, terms, f[K.THETA], f[K.H_TRUE])
         if self.render_mode == "human":
             self.render()
         return self._OB[0].copy(), reward, collided, False, info
@@ -358,7 +337,12 @@ class GradedACCEnv(gym.Env):
     def _obs(self) -> np.ndarray:
         return acc_observation(self.D, self.v, self.v_lead)
 
-    def _info(self, u: float, jerk: float, collided: bool, terms, theta: float, h_true: float) -> dict[str, Any]:
+    def _info(
+        self, u: float, jerk: float, collided: bool, terms: tuple[float, ...], theta: float, h_true: float
+    ) -> dict[str, Any]:
+        """The info of a step or a reset (the state already set): ``terms`` the reward's efficiency, jerk,
+        collision and alive terms."""
+        efficiency, jerk_term, collision, alive = terms
         return {
             "cost": 1.0 if h_true < 0.0 else 0.0,
             "h_true": h_true,
@@ -374,12 +358,7 @@ class GradedACCEnv(gym.Env):
             "jerk": jerk,
             "headway": self.D / self.v if self.v > 0.0 else math.inf,
             "leader": self.plan.kind,
-            "reward_terms": {
-                "efficiency": terms.efficiency,
-                "jerk": terms.jerk,
-                "collision": terms.collision,
-                "alive": terms.alive,
-            },
+            "reward_terms": {"efficiency": efficiency, "jerk": jerk_term, "collision": collision, "alive": alive},
         }
 
     # --- rendering -----------------------------------------------------------------------

@@ -14,7 +14,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from dopcbf_gym.vector.base import RowsVectorEnv
 
-#: per-step info keys handed to SB3 callbacks (as the scalar env's info has them)
+#: per-step info keys handed to SB3 callbacks (as the scalar env's info has them; ``step_wait`` writes them out)
 _STEP_KEYS = ("cost", "collision", "jerk")
 
 
@@ -72,12 +72,17 @@ class SB3VecEnv(VecEnv):
         done = terminated | truncated
         self._ep_ret += reward
         self._ep_len += 1
-        per_env = {k: info[k].tolist() for k in _STEP_KEYS}
-        infos = [{k: per_env[k][i] for k in _STEP_KEYS} for i in range(self.num_envs)]
         sf = info.get("safety_filter")
-        if sf is not None:
-            for d, iv in zip(infos, sf["intervened"].tolist(), strict=True):
-                d["intervened"] = iv
+        cost, collision, jerk = (info[k].tolist() for k in _STEP_KEYS)
+        infos: list[dict[str, Any]]  # dict displays: some 3x faster than building them from the keys
+        if sf is None:
+            infos = [{"cost": c, "collision": b, "jerk": j} for c, b, j in zip(cost, collision, jerk)]
+        else:
+            intervened = sf["intervened"].tolist()
+            infos = [
+                {"cost": c, "collision": b, "jerk": j, "intervened": i}
+                for c, b, j, i in zip(cost, collision, jerk, intervened)
+            ]
         if done.any():
             final_obs = info["final_obs"]
             final_info = info["final_info"]
