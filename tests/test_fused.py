@@ -113,7 +113,7 @@ def test_the_fused_step_equals_the_wrappers_on_a_road_without_a_knot_table():
 def test_the_fused_path_is_taken_only_where_it_is_exact():
     env = GradedACCEnv()
     assert SafetyFilter(env).fused_env is env
-    assert SafetyFilter(env).fused_env is None, "a second filter on the same env runs its own path"
+    assert SafetyFilter(env).fused_env is env, "a second filter of the same env runs it too, during its own calls"
     assert SafetyFilter(GradedACCEnv(), solver="osqp").fused_env is None
     assert SafetyFilter(GradedACCEnv(), timing=True).fused_env is None
     assert SafetyFilter(GradedACCEnv(render_mode="rgb_array")).fused_env is None
@@ -123,3 +123,19 @@ def test_the_fused_path_is_taken_only_where_it_is_exact():
     assert outer.fused_env is None and outer.env.fused_env is not None
     shielded = gym.make("dopcbf_gym/GradedACCShielded-v0")
     assert shielded.unwrapped.filter.fused_env is not None
+
+
+def test_wrappers_of_one_env_each_run_their_own_filter_and_the_env_alone_runs_none():
+    """The fused filter runs only during its own wrapper's calls: a second wrapper of the same env (a study
+    that re-wraps it) runs its own, and the env stepped by itself is the plain env."""
+    env = GradedACCEnv(leader="braking")
+    first = SafetyFilter(env, layer="dopcbf", fused=True)
+    _run_pair(first, SafetyFilter(GradedACCEnv(leader="braking"), layer="dopcbf", fused=False), 150, seed=1)
+    second = SafetyFilter(env, layer="cbf", fused=True)
+    assert second.fused_env is env
+    _run_pair(second, SafetyFilter(GradedACCEnv(leader="braking"), layer="cbf", fused=False), 150, seed=2)
+    plain = GradedACCEnv(leader="braking")
+    _same(env.reset(seed=5), plain.reset(seed=5))
+    for _ in range(50):
+        a = np.array([1.0], np.float32)  # full throttle: a filter would have intervened
+        _same(list(env.step(a)), list(plain.step(a)))

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -31,6 +31,15 @@ from dopcbf_gym.model import ACCModel
 from dopcbf_gym.pool import knot_table
 from dopcbf_gym.roads import RoadProfile, make_road
 from dopcbf_gym.task import true_barrier
+
+
+class FusedFilter(NamedTuple):
+    """A filter the ACC env's kernel runs (:meth:`GradedACCEnv.fuse_filter`): the filter, the kernel's
+    :data:`~dopcbf_gym.kernel.PARAMS` with it and its parameter vectors ``(FP, FPM)`` stacked."""
+
+    filter: Any
+    params: np.ndarray
+    fpp: np.ndarray
 
 
 class GradedACCEnv(gym.Env):
@@ -139,9 +148,8 @@ class GradedACCEnv(gym.Env):
         self._pool = np.zeros(1)
         self._action = np.zeros(1)  # the kernel's action argument
         self._compiled_road = False
-        #: the filter run inside this env's step (:meth:`fuse_filter`), with its parameter vectors ``(FP, FPM)``
-        self.fused_filter: Any = None
-        self._fpp = K.NO_FILTERS
+        #: the filter this env's step runs now (:meth:`fuse_filter`), or None: a plain step
+        self.fused: FusedFilter | None = None
         self._d_hat = self._row["d_hat"]  # a view: the fused observer's estimate (1,)
         self._f: list[float] = []  # the last report of the kernel (F[:, 0], B[:, 0] as lists; filter_report)
         self._b: list[bool] = []
@@ -186,21 +194,19 @@ class GradedACCEnv(gym.Env):
         return np.array([piecewise_accel_to_action(float(u[0]), self._u_min, self._u_max)], dtype=np.float64)
 
     # --- the filter inside the step (SafetyFilter's fused path) ---------------------------
-    def fuse_filter(self, flt: Any) -> bool:
-        """Run ``flt`` (a :class:`~dopcbf_gym.filter.Filter` of the ACC with the closed-form projection, as a
-        :class:`~dopcbf_gym.wrappers.SafetyFilter` around this env holds it) inside this env's compiled step:
-        the decision, the applied action, the observer and the envelope monitor are then the kernel's
-        (:func:`~dopcbf_gym.kernel.engine_row`, the batched env's step, bit for bit the wrapper's own path), its
-        state lives in this env's row and :meth:`filter_report` reads it. Returns False and changes nothing
-        when the kernel cannot run it (another system, OSQP, another period, a filter already fused)."""
-        if self.fused_filter is not None or flt.module is not K.F or flt.config.solver != "closed_form":
-            return False
-        if flt.dt != self.config.dt:
-            return False
-        self.fused_filter = flt
-        self._params = K.kernel_params(self.config, flt, flt.config.intervention_penalty, schedule=True)
-        self._fpp = np.stack([flt.P, flt.PM])
-        return True
+    def fuse_filter(self, flt: Any) -> FusedFilter | None:
+        """What this env's compiled step needs to run ``flt`` (a :class:`~dopcbf_gym.filter.Filter` of the ACC
+        with the closed-form projection, as a :class:`~dopcbf_gym.wrappers.SafetyFilter` around this env holds
+        it) inside it, or None when the kernel cannot (another system, OSQP, another period). While
+        :attr:`fused` is set to it (the wrapper sets it around its own ``reset`` and ``step`` calls, so that
+        another wrapper of the same env steps it plainly), a reset starts the filter in this env's row and a
+        step is the kernel's filtered step (:func:`~dopcbf_gym.kernel.engine_row`, the batched env's: the
+        decision, the applied action, the observer and the envelope monitor), bit for bit the wrapper's own
+        path; :meth:`filter_report` reads what it did."""
+        if flt.module is not K.F or flt.config.solver != "closed_form" or flt.dt != self.config.dt:
+            return None
+        params = K.kernel_params(self.config, flt, flt.config.intervention_penalty, schedule=True)
+        return FusedFilter(flt, params, np.stack([flt.P, flt.PM]))
 
     def filter_report(self) -> tuple[RowReport, np.ndarray, float]:
         """The fused filter's state now and its last decision (what :func:`~dopcbf_gym.filter.row_info` reads),
@@ -226,8 +232,9 @@ class GradedACCEnv(gym.Env):
         r["knot_lo"], r["knot_n"], r["smooth"] = 0, k, False if table is None else table[2]
         r["lead_idx"], r["lead_lo"], r["lead_n"] = 0, 2 * k, len(plan.times)
         r["lead_min"], r["lead_max"] = plan.min_speed, plan.max_speed
-        flt = self.fused_filter
-        if flt is not None:  # the filter starts at d_hat = 0 (FilterRows.reset's, in the row)
+        fused = self.fused
+        if fused is not None:  # the filter starts at d_hat = 0 (FilterRows.reset's, in the row)
+            flt = fused.filter
             K.start_filter(self._row, slice(None), flt, self.v, not self.disturbance_violations(flt.setup))
             r = self._row[0]  # what the kernel reports of the filter's state (filter_report reads the report)
             F, B = self._F[:, 0], self._B[:, 0]
@@ -282,28 +289,16 @@ class GradedACCEnv(gym.Env):
                 )
             raise RuntimeError("GradedACCEnv.step() called before reset()")
         x = self._check_action(action)
+        fused = self.fused
+        params, fpp = (self._params, K.NO_FILTERS) if fused is None else (fused.params, fused.fpp)
         if self._compiled_road:  # compiled, on the road's knot table
             self._action[0] = x
-            K.step_rows(
-                self._row, self._params, self._fpp, self._pool, self._action, self._F, self._B, self._C, self._OB
-            )
+            K.step_rows(self._row, params, fpp, self._pool, self._action, self._F, self._B, self._C, self._OB)
         else:  # the same step in Python, for a road with no knot table
             K.engine_row(
-                self._row[0],
-                self._params[0],
-                self._fpp[0],
-                self._fpp[1],
-                K.SCRATCH,
-                self.road,
-                self._pool,
-                x,
-                False,
-                self._F,
-                self._B,
-                self._C,
-                self._OB,
-                0,
-            )
+                self._row[0], params[0], fpp[0], fpp[1], K.SCRATCH, self.road, self._pool, x, False,
+                self._F, self._B, self._C, self._OB, 0,
+            )  # fmt: skip
         self._f = f = self._F[:, 0].tolist()  # what the kernel reported, as Python floats and bools
         self._b = b = self._B[:, 0].tolist()
         self.D, self.v, self.s, self.v_lead, self.t = f[K.D_], f[K.V_], f[K.S_], f[K.V_LEAD], f[K.T_]

@@ -35,6 +35,8 @@ def scalar_envs() -> dict[str, Callable[[], Any]]:
         "env_make": lambda: gym.make(ACC_ENV),
         "wrapped_osqp": lambda: SafetyFilter(GradedACCEnv(), layer="dopcbf", solver="osqp"),
         "wrapped_closed_form": lambda: SafetyFilter(GradedACCEnv(), layer="dopcbf", solver="closed_form"),
+        # the wrapper's own loops (what an env without a fused step gets), as a diagnostic
+        "wrapped_generic": lambda: SafetyFilter(GradedACCEnv(), layer="dopcbf", solver="closed_form", fused=False),
         "make_closed_form": lambda: SafetyFilter(gym.make(ACC_ENV), layer="dopcbf", solver="closed_form"),
     }
 
@@ -59,7 +61,7 @@ def bench_scalar(
             samples[name].append(step_time(make(), steps, action) * 1e6)
     out: dict[str, Any] = {f"{k}_us": T.summary(v) for k, v in samples.items()}
     raw = samples.get("env_raw")
-    for solver in ("osqp", "closed_form"):
+    for solver in ("osqp", "closed_form", "generic"):
         if raw is not None and f"wrapped_{solver}" in samples:
             out[f"wrapper_overhead_{solver}_us"] = T.summary(
                 [w - r for w, r in zip(samples[f"wrapped_{solver}"], raw, strict=True)]

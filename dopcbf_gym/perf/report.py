@@ -162,6 +162,7 @@ SCALAR_LABELS = {
     "env_make": "env step, gym.make",
     "wrapped_osqp": "env + OSQP wrapper",
     "wrapped_closed_form": "env + closed-form wrapper",
+    "wrapped_generic": "env + closed-form wrapper, fused=False (its own loops)",
     "make_closed_form": "gym.make env + closed-form filter",
 }
 PART_LABELS = {
@@ -182,7 +183,7 @@ def _scalar_rows(s: dict[str, Any]) -> list[tuple[str, str]]:
     for name, label in SCALAR_LABELS.items():
         if f"{name}_us" in s:
             rows.append((f"(a) {label} [us]", _fmt(s[f"{name}_us"])))
-    for solver in ("osqp", "closed_form"):
+    for solver in ("osqp", "closed_form", "generic"):
         if f"wrapper_overhead_{solver}_us" in s:
             rows.append((f"(b) wrapper added time, {solver} [us]", _fmt(s[f"wrapper_overhead_{solver}_us"])))
     for name, r in s.get("ratio_to_cartpole", {}).items():

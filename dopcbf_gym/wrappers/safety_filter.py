@@ -102,20 +102,24 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._base: Any = env.unwrapped
         #: a one-dimensional Box: its bounds as floats (the pass-through action is clipped without numpy)
         self._bounds1 = (float(box.low[0]), float(box.high[0])) if box is not None and box.shape == (1,) else None
-        #: the env that runs this filter in its own step (see ``fused``), or None
-        self.fused_env: Any = self._fuse() if fused and interface is None else None
+        #: the env that runs this filter in its own step (see ``fused``), or None; ``_fused`` what it needs
+        self.fused_env: Any = None
+        self._fused: Any = None
+        if fused and interface is None:
+            self._fuse()
 
-    def _fuse(self) -> Any:
-        """The unwrapped env, if it took this filter into its step (every wrapper between passes actions)."""
+    def _fuse(self) -> None:
+        """Take the fused path if the unwrapped env can run this filter and every wrapper between passes actions."""
         if self.config.timing or self.env.render_mode is not None:
-            return None
+            return
         inner = self.env
         while isinstance(inner, gym.Wrapper):
             if type(inner) not in _PASS_THROUGH:
-                return None
+                return
             inner = inner.env
         fuse = getattr(inner, "fuse_filter", None)
-        return inner if fuse is not None and fuse(self.filter) else None
+        self._fused = None if fuse is None else fuse(self.filter)
+        self.fused_env = None if self._fused is None else inner
 
     # --- what studies read --------------------------------------------------------------------------
     @property
@@ -131,8 +135,15 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         self._base.render_filter_state = {"layer": self.layer}  # a frame drawn during the reset: no decision yet
-        obs, info = self.env.reset(seed=seed, options=options)
         fused = self.fused_env
+        if fused is None:
+            obs, info = self.env.reset(seed=seed, options=options)
+        else:  # the env runs this filter during this call (another wrapper of it may step it plainly)
+            fused.fused = self._fused
+            try:
+                obs, info = self.env.reset(seed=seed, options=options)
+            finally:
+                fused.fused = None
         if fused is None:
             x = self.iface.safety_state()
             self.rows.reset(0, x[None], self._declared_ok())
@@ -212,8 +223,13 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
     def _fused_step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
         """The step when the env runs the filter (``fused``): the agent's action goes to the env unchanged."""
         action_agent = np.array(action, dtype=np.float64, copy=True)  # never touch the caller's array
-        obs, reward, terminated, truncated, info = self.env.step(action_agent)
-        rep, applied, u_agent = self.fused_env.filter_report()
+        env = self.fused_env
+        env.fused = self._fused
+        try:
+            obs, reward, terminated, truncated, info = self.env.step(action_agent)
+        finally:
+            env.fused = None
+        rep, applied, u_agent = env.filter_report()
         info["safety_filter"] = row_info(self.filter, rep, action_agent, applied, u_agent)
         if terminated or truncated:
             self._needs_reset = True
