@@ -239,7 +239,11 @@ class GradedACCEnv(gym.Env):
             r = self._row[0]  # what the kernel reports of the filter's state (filter_report reads the report)
             F, B = self._F[:, 0], self._B[:, 0]
             F[K.D_HAT], F[K.ERROR_BOUND], F[K.RATE], B[K.HOLD], B[K.DECLARED] = (
-                r["d_hat"], r["error_bound"], r["mon_rate"], r["hold"], r["road_ok"]
+                r["d_hat"],
+                r["error_bound"],
+                r["mon_rate"],
+                r["hold"],
+                r["road_ok"],
             )
             self._f, self._b = self._F[:, 0].tolist(), self._B[:, 0].tolist()
         theta = road.grade(0.0)

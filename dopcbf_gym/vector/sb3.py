@@ -76,12 +76,12 @@ class SB3VecEnv(VecEnv):
         cost, collision, jerk = (info[k].tolist() for k in _STEP_KEYS)
         infos: list[dict[str, Any]]  # dict displays: some 3x faster than building them from the keys
         if sf is None:
-            infos = [{"cost": c, "collision": b, "jerk": j} for c, b, j in zip(cost, collision, jerk)]
+            infos = [{"cost": c, "collision": b, "jerk": j} for c, b, j in zip(cost, collision, jerk, strict=False)]
         else:
             intervened = sf["intervened"].tolist()
             infos = [
                 {"cost": c, "collision": b, "jerk": j, "intervened": i}
-                for c, b, j, i in zip(cost, collision, jerk, intervened)
+                for c, b, j, i in zip(cost, collision, jerk, intervened, strict=False)
             ]
         if done.any():
             final_obs = info["final_obs"]

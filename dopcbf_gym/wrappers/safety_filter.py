@@ -14,7 +14,6 @@ from dopcbf_gym.filter import EnvelopeWarning, Filter, FilterConfig, filter_info
 from dopcbf_gym.filter.info import row_info
 from dopcbf_gym.interface import DeclaresDisturbance, SafetyInterface
 
-
 #: wrappers that pass actions to the env unchanged (a fused filter may sit above them)
 _PASS_THROUGH = (
     gym.wrappers.TimeLimit,
