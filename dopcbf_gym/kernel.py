@@ -374,8 +374,8 @@ def start_filter(rows: np.ndarray, index: Any, flt: Any, v0: Any, declared_ok: A
 step_rows_serial = J.compiled(_step_rows)
 step_rows_parallel = J.compiled(_step_rows, parallel=True)
 fresh_rows = J.compiled(_fresh_rows)
-# the road study is one long call: compiled in the caller (interpreted, it would take hours)
-study_rows_serial = J.compiled(_study_rows, background=False)
+# the road study is one long call: compiled in the caller (interpreted, it would take hours); one variant,
+# parallel, for any number of roads (a thread start per call costs nothing beside it)
 study_rows_parallel = J.compiled(_study_rows, parallel=True, background=False)
 _STEP = (step_rows_serial, step_rows_parallel)
 restart_rows = fresh_rows  # (rows, params, FPP, pool, index, Fo, Bo, Co, OB): fresh_row on the rows index (int64)
@@ -388,9 +388,8 @@ def step_rows(rows, params, FPP, pool, action, Fo, Bo, Co, OB, given: bool = Fal
 
 
 def study_rows(rows, params, FP, FPM, tables, steps: int, rec, rec_b, extra, full: bool) -> None:
-    """:func:`study_row` on every row (in place), in parallel over the cores when there are two or more rows."""
-    fn = study_rows_parallel if len(rows) > 1 else study_rows_serial
-    fn(rows, params, FP, FPM, *SCRATCH, *tables, steps, rec, rec_b, extra, full)
+    """:func:`study_row` on every row (in place), in parallel over the cores."""
+    study_rows_parallel(rows, params, FP, FPM, *SCRATCH, *tables, steps, rec, rec_b, extra, full)
 
 
 #: the kernels each path runs (what :func:`warmup` compiles or loads)
@@ -438,8 +437,7 @@ def warmup(parts: tuple[str, ...] = WARMUP_PARTS) -> None:
         fresh_rows(rows, params, FPP, pool, np.zeros(1, i8), *bufs)
     if "study" in parts:
         rec, rec_b, extra = np.zeros((1, 1, 4)), np.zeros((1, 1, 2), b1), np.zeros((1, 1, 6))
-        for fn in (study_rows_serial, study_rows_parallel):
-            fn(rows, params, flt.P, flt.PM, *SCRATCH, *tables, 1, rec, rec_b, extra, True)
+        study_rows_parallel(rows, params, flt.P, flt.PM, *SCRATCH, *tables, 1, rec, rec_b, extra, True)
 
 
 __all__ = [

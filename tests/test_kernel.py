@@ -169,7 +169,7 @@ t0 = time.perf_counter()
 import dopcbf_gym.kernel as K
 K.warmup()
 from dopcbf_gym.systems._generated import acc as F
-fns = [K.step_rows_serial, K.study_rows_serial, F.decide_loop("dopcbf", "robust", False), F.observe_rows_serial, K.fresh_rows]
+fns = [K.step_rows_serial, K.study_rows_parallel, F.decide_loop("dopcbf", "robust", False), F.observe_rows_serial, K.fresh_rows]
 print(json.dumps({"hits": sum(sum(f.stats.cache_hits.values()) for f in fns),
                   "misses": sum(sum(f.stats.cache_misses.values()) for f in fns),
                   "dir": str(K.J.cache_dir()), "s": time.perf_counter() - t0}))
