@@ -19,11 +19,14 @@ N = 4
 
 
 def scalar_vec(n, filt, solver, max_steps, filter_kw=None, autoreset_mode=AutoresetMode.NEXT_STEP, **kw):
-    """The reference: n scalar envs (wrapped in the scalar filter) in Gymnasium's own SyncVectorEnv."""
+    """The reference: n scalar envs (wrapped in the scalar filter, its own loops: ``fused=False``, not the kernel
+    the batched env runs) in Gymnasium's own SyncVectorEnv."""
 
     def make():
         env = gym.make(ENV_ID, max_episode_steps=max_steps, **kw)
-        return env if filt is None else SafetyFilter(env, layer=filt, solver=solver, **(filter_kw or {}))
+        if filt is None:
+            return env
+        return SafetyFilter(env, layer=filt, solver=solver, fused=False, **(filter_kw or {}))
 
     return SyncVectorEnv([make for _ in range(n)], autoreset_mode=autoreset_mode)
 
@@ -368,7 +371,7 @@ def test_reset_options_reach_every_sub_env():
 def test_intervention_penalty_matches_the_wrapper():
     def make():
         env = gym.make(ENV_ID, max_episode_steps=1000)
-        return SafetyFilter(env, layer="dopcbf", solver="closed_form", intervention_penalty=0.3)
+        return SafetyFilter(env, layer="dopcbf", solver="closed_form", intervention_penalty=0.3, fused=False)
 
     ref = SyncVectorEnv([make for _ in range(N)])
     vec = batched_vec(N, "dopcbf", "closed_form", 1000, intervention_penalty=0.3)

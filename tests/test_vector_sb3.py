@@ -22,7 +22,7 @@ def dummy(layer, max_steps, seed, system="acc"):
     def make():
         env = gym.make(ENV_IDS[system], max_episode_steps=max_steps)
         if layer is not None:
-            env = SafetyFilter(env, layer=layer, solver="closed_form")
+            env = SafetyFilter(env, layer=layer, solver="closed_form", fused=False)  # the wrapper's own loops
         return Monitor(env)
 
     vec = DummyVecEnv([make for _ in range(N)])
