@@ -65,8 +65,7 @@ _THREAD_VARS = ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS")
 def _worker_call(fn: Callable, arg: Any) -> tuple[bool, Any]:
     """:func:`_call` in a worker process, on one thread: the workers are the parallelism (a numba parallel loop or
     torch would otherwise start a thread per core in every worker; oversubscribed, OpenMP's threads spin)."""
-    os.environ["NUMBA_NUM_THREADS"] = "1"
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    os.environ.update(dict.fromkeys(_THREAD_VARS, "1"))  # a Ray worker: no pool context of ours around it
     if "numba" in sys.modules:
         sys.modules["numba"].set_num_threads(1)
     return _call(fn, arg)

@@ -134,32 +134,32 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         self._base.render_filter_state = {"layer": self.layer}  # a frame drawn during the reset: no decision yet
+        u0 = 0.0 if self.filter.m == 1 else np.zeros(self.filter.m)
         fused = self.fused_env
         if fused is None:
             obs, info = self.env.reset(seed=seed, options=options)
-        else:  # the env runs this filter during this call (another wrapper of it may step it plainly)
-            fused.fused = self._fused
-            try:
-                obs, info = self.env.reset(seed=seed, options=options)
-            finally:
-                fused.fused = None
-        if fused is None:
-            x = self.iface.safety_state()
-            self.rows.reset(0, x[None], self._declared_ok())
-            src = self.rows
-        else:  # the env started the filter in its row; warn as the wrapper does
+            self.rows.reset(0, self.iface.safety_state()[None], self._declared_ok())
+            info["safety_filter"] = filter_info(self.filter, self.rows, 0, None, None, u0, fresh=True)
+        else:  # the env starts the filter in its row
+            obs, info = self._fused_call(self.env.reset, seed=seed, options=options)
             rep = fused.filter_report()[0]
             if not rep.declared_ok:
-                self._declared_ok()
+                self._declared_ok()  # warns, as the wrapper's own path does
+            info["safety_filter"] = row_info(self.filter, rep, None, None, u0, fresh=True)
         self._needs_reset = False
         self._ended = None
-        u0 = 0.0 if self.filter.m == 1 else np.zeros(self.filter.m)
-        if fused is None:
-            info["safety_filter"] = filter_info(self.filter, src, 0, None, None, u0, fresh=True)
-        else:
-            info["safety_filter"] = row_info(self.filter, rep, None, None, u0, fresh=True)
         self._base.render_filter_state = info["safety_filter"]  # what the env's frame shows
         return obs, info
+
+    def _fused_call(self, call: Any, *args: Any, **kwargs: Any) -> Any:
+        """``call`` (the inner env's ``reset`` or ``step``) while the env runs this filter: it is set on the env
+        for this call only, so that another wrapper of the same env, or the env stepped by itself, runs its own."""
+        env = self.fused_env
+        env.fused = self._fused
+        try:
+            return call(*args, **kwargs)
+        finally:
+            env.fused = None
 
     def _declared_ok(self) -> bool:
         """Is the disturbance the env declares inside the envelope? Warns at reset when it is not."""
@@ -223,7 +223,7 @@ class SafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         """The step when the env runs the filter (``fused``): the agent's action goes to the env unchanged."""
         action_agent = np.array(action, dtype=np.float64, copy=True)  # never touch the caller's array
         env = self.fused_env
-        env.fused = self._fused
+        env.fused = self._fused  # _fused_call's, written out: this is the hot path
         try:
             obs, reward, terminated, truncated, info = self.env.step(action_agent)
         finally:
