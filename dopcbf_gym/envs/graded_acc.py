@@ -151,8 +151,7 @@ class GradedACCEnv(gym.Env):
         #: the filter this env's step runs now (:meth:`fuse_filter`), or None: a plain step
         self.fused: FusedFilter | None = None
         self._d_hat = self._row["d_hat"]  # a view: the fused observer's estimate (1,)
-        self._f: list[float] = []  # the last report of the kernel (F[:, 0], B[:, 0] as lists; filter_report)
-        self._b: list[bool] = []
+        self._f: list[float] = []  # the kernel's last report of floats (F[:, 0] as a list; filter_report reads it)
 
     # --- SafetyInterface -----------------------------------------------------------------
     @property
@@ -211,7 +210,7 @@ class GradedACCEnv(gym.Env):
     def filter_report(self) -> tuple[RowReport, np.ndarray, float]:
         """The fused filter's state now and its last decision (what :func:`~dopcbf_gym.filter.row_info` reads),
         the action it applied (1,) and the agent's input ``u_ref`` [m/s^2] (after a reset: no decision)."""
-        f, b = self._f, self._b
+        f, b = self._f, self._B[:, 0].tolist()
         rep = RowReport(
             b[K.FEASIBLE], b[K.INTERVENED], f[K.H_], f[K.IOTA], int(self._C[K.BARRIER, 0]), b[K.FALLBACK_ACTIVE],
             f[K.RATE], self._d_hat, b[K.HOLD], b[K.DECLARED], f[K.ERROR_BOUND], f[K.U_FILTER],
@@ -245,7 +244,7 @@ class GradedACCEnv(gym.Env):
                 r["hold"],
                 r["road_ok"],
             )
-            self._f, self._b = self._F[:, 0].tolist(), self._B[:, 0].tolist()
+            self._f = self._F[:, 0].tolist()
         theta = road.grade(0.0)
         info = self._info(0.0, 0.0, False, (0.0, 0.0, 0.0, 0.0), theta, self._h(theta))
         if self.render_mode == "human":
@@ -303,12 +302,11 @@ class GradedACCEnv(gym.Env):
                 self._row[0], params[0], fpp[0], fpp[1], K.SCRATCH, self.road, self._pool, x, False,
                 self._F, self._B, self._C, self._OB, 0,
             )  # fmt: skip
-        self._f = f = self._F[:, 0].tolist()  # what the kernel reported, as Python floats and bools
-        self._b = b = self._B[:, 0].tolist()
+        self._f = f = self._F[:, 0].tolist()  # what the kernel reported, as Python floats
         self.D, self.v, self.s, self.v_lead, self.t = f[K.D_], f[K.V_], f[K.S_], f[K.V_LEAD], f[K.T_]
         self.u_prev = u = f[K.U_]
         reward = f[K.REWARD]
-        collided = b[K.COLLISION]
+        collided = bool(self._B[K.COLLISION, 0])
         if collided:
             self._started = False  # the episode is over: reset before stepping again
             self._ended = True
@@ -331,7 +329,7 @@ class GradedACCEnv(gym.Env):
             x = float(a.reshape(-1)[0])
         if not math.isfinite(x):
             raise ValueError(f"action must be finite, got {x!r}")
-        return min(max(x, -1.0), 1.0)
+        return -1.0 if x < -1.0 else (1.0 if x > 1.0 else x)  # clipped (conditionals: 0.4 us less than min/max)
 
     def _obs(self) -> np.ndarray:
         return acc_observation(self.D, self.v, self.v_lead)
