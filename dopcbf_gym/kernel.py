@@ -399,7 +399,7 @@ WARMUP_PARTS = ("scalar", "filter", "batched", "study")
 @eager()
 def warmup(parts: tuple[str, ...] = WARMUP_PARTS) -> None:
     """Compile (or load from the disk cache) the kernels of ``parts``, on a one-row problem:
-    ``"scalar"`` the env's step (the serial step) and the road lookups, ``"filter"`` the wrapper's
+    ``"scalar"`` the env's step (the serial step), its filtered reset and the road lookups, ``"filter"`` the wrapper's
     filter loops (:class:`~dopcbf_gym.filter.FilterRows`, the default layer), ``"batched"`` the batched
     engine's step (serial and parallel) and restart, ``"study"`` the road study. Compiles in the caller
     (:func:`dopcbf_gym._compiling.eager`): after it, every kernel of ``parts`` runs compiled."""
@@ -423,6 +423,7 @@ def warmup(parts: tuple[str, ...] = WARMUP_PARTS) -> None:
     pool, FPP, bufs = np.zeros(4), np.stack([flt.P, flt.PM]), buffers(1)
     if "scalar" in parts:
         step_rows_serial(rows, params, FPP, pool, np.zeros(1), False, *bufs)
+        fresh_rows(rows, params, FPP, pool, np.zeros(1, i8), *bufs)  # the shielded env's reset
         grade_rows(*tables, np.zeros(1), np.zeros(1))
         knot_grade_many(np.array([0.0, 1.0]), np.zeros(2), True, np.zeros(1), np.zeros(1))
     if "filter" in parts:

@@ -32,6 +32,9 @@ from dopcbf_gym.pool import knot_table
 from dopcbf_gym.roads import RoadProfile, make_road
 from dopcbf_gym.task import true_barrier
 
+#: the index of the env's one row (the kernel's restart takes an index array)
+_ROW_0 = np.zeros(1, dtype=np.int64)
+
 
 class FusedFilter(NamedTuple):
     """A filter the ACC env's kernel runs (:meth:`GradedACCEnv.fuse_filter`): the filter, the kernel's
@@ -232,18 +235,13 @@ class GradedACCEnv(gym.Env):
         r["lead_idx"], r["lead_lo"], r["lead_n"] = 0, 2 * k, len(plan.times)
         r["lead_min"], r["lead_max"] = plan.min_speed, plan.max_speed
         fused = self.fused
-        if fused is not None:  # the filter starts at d_hat = 0 (FilterRows.reset's, in the row)
-            flt = fused.filter
-            K.start_filter(self._row, slice(None), flt, self.v, not self.disturbance_violations(flt.setup))
-            r = self._row[0]  # what the kernel reports of the filter's state (filter_report reads the report)
-            F, B = self._F[:, 0], self._B[:, 0]
-            F[K.D_HAT], F[K.ERROR_BOUND], F[K.RATE], B[K.HOLD], B[K.DECLARED] = (
-                r["d_hat"],
-                r["error_bound"],
-                r["mon_rate"],
-                r["hold"],
-                r["road_ok"],
-            )
+        if fused is not None:  # the filter starts at d_hat = 0, and its reset is reported: the kernel's restart
+            r["road_ok"] = not self.disturbance_violations(fused.filter.setup)
+            bufs = (self._F, self._B, self._C, self._OB)
+            if self._compiled_road:
+                K.restart_rows(self._row, fused.params, fused.fpp, self._pool, _ROW_0, *bufs)
+            else:  # the same in Python, on the road itself
+                K.fresh_row(self._row[0], fused.params[0], fused.fpp[0], fused.fpp[1], road, *bufs, 0)
             self._f = self._F[:, 0].tolist()
         theta = road.grade(0.0)
         info = self._info(0.0, 0.0, False, (0.0, 0.0, 0.0, 0.0), theta, self._h(theta))

@@ -174,12 +174,11 @@ class ACCSystem(DisturbedSystem):
 def theta_from_disturbance(d_hat: Any, g: float, theta_max: float) -> Any:
     """Grade estimate ``arcsin(clip(-d_hat/g, +-sin theta_max))`` [rad] (floats or arrays)."""
     lim = math.sin(theta_max)
-    if type(d_hat) is float:
-        return math.asin(min(max(-d_hat / g, -lim), lim))
-    import numpy as np
+    if type(d_hat) is not float:  # (a float, the one-env path, skips the import)
+        import numpy as np
 
-    if isinstance(d_hat, np.ndarray):
-        return np.arcsin(np.clip(-d_hat / g, -lim, lim))
+        if isinstance(d_hat, np.ndarray):
+            return np.arcsin(np.clip(-d_hat / g, -lim, lim))
     return math.asin(min(max(-d_hat / g, -lim), lim))
 
 
