@@ -128,7 +128,7 @@ def step_times(
         "dopcbf_closed_form": make_env(scenario, "dopcbf", duration, "closed_form", omega),
     }
     times: dict[str, list[float]] = {k: [] for k in variants}
-    state = {}
+    state: dict[str, list[Any]] = {}  # per variant: [seed, observation, policy]
     for name, env in variants.items():
         state[name] = [seed, env.reset(seed=seed)[0], make_policy("idm", env, seed)]
     for _ in range(n_steps):

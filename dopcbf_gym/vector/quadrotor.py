@@ -167,7 +167,7 @@ class BatchedQuadrotor:
             "jerk": -jerk_term,
             "collision": -w.collision * collided,
         }
-        reward = sum(terms.values())
+        reward: np.ndarray = sum(terms.values())  # type: ignore[assignment]  # (arrays: sum() starts at 0)
         penalty = 0.0 if self.safety is None else self.safety.intervention_penalty
         if penalty > 0.0 and intervened is not None:  # as SafetyFilter: per unit of the filter's change
             reward = reward - penalty * intervened * np.abs(applied - a).sum(axis=1)
