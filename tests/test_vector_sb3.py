@@ -80,6 +80,31 @@ def test_ppo_learns_on_the_adapter_and_logs_episodes():
     assert all(ep["l"] == 50 for ep in model.ep_info_buffer)  # the filter kept every episode crash-free
 
 
+def test_training_torch_settings_change_no_float():
+    """``configure_torch`` (what ``dopcbf train`` and ``dopcbf perf`` set: one thread, no argument checks in
+    ``torch.distributions``) trains the same weights, bit for bit, as torch's checks on."""
+    torch = pytest.importorskip("torch")
+    from stable_baselines3 import PPO
+
+    from dopcbf_gym.agents.training import configure_torch
+
+    def weights(validate):
+        configure_torch()
+        torch.distributions.Distribution.set_default_validate_args(validate)
+        vec = make_sb3_vecenv(4, "dopcbf", seed=0, env_kwargs={"max_episode_steps": 50})
+        model = PPO("MlpPolicy", vec, n_steps=64, batch_size=64, n_epochs=2, seed=0, device="cpu")
+        model.learn(512)
+        return [p.detach().numpy().copy() for p in model.policy.parameters()]
+
+    try:
+        checked, unchecked = weights(True), weights(False)
+    finally:
+        torch.distributions.Distribution.set_default_validate_args(True)
+    assert len(checked) == len(unchecked) > 0
+    for a, b in zip(checked, unchecked, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_adapter_rejects_bad_layer_and_system():
     with pytest.raises(ValueError, match="layer"):
         make_sb3_vecenv(2, "shield")

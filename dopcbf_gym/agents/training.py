@@ -29,6 +29,19 @@ from dopcbf_gym.agents.runs import (
     write_run_header,
 )
 
+
+def configure_torch() -> None:
+    """The torch settings the package trains with (process-wide, as ``torch.set_num_threads`` is): one thread
+    (the 64x64 MLPs on minibatches of 1,024 train fastest on one; more only add synchronisation) and no
+    argument checks in ``torch.distributions`` (every Gaussian's mean and std checked on each forward pass:
+    some 5 % of PPO's ``learn()`` here; the floats are the same). A policy that has become NaN still fails
+    at once: the envs refuse a non-finite action, naming it."""
+    import torch
+
+    torch.set_num_threads(1)
+    torch.distributions.Distribution.set_default_validate_args(False)
+
+
 # the keyword arguments of TrainConfig.resolve that train(**kwargs) accepts (the compatibility layer)
 _RESOLVE_KEYS = (
     "layer",
@@ -104,7 +117,6 @@ def train(
     to an uninterrupted run: env RNG streams restart from their seeds).
     """
     cfg = _config(config, kwargs)
-    import torch
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.utils import set_random_seed
@@ -112,7 +124,7 @@ def train(
 
     from dopcbf_gym.agents.callbacks import ProgressCallback, RolloutCheckpointCallback, SafetyLogCallback
 
-    torch.set_num_threads(1)
+    configure_torch()
     run_dir = Path(run_dir) if run_dir is not None else default_run_dir(cfg)
     algo_cls = algo_class(cfg.algo)
     algo_kwargs: dict[str, Any] = {}
@@ -302,4 +314,12 @@ def train_many(
     return [o.value for o in outcomes]
 
 
-__all__ = ["TrainResult", "TrainingInterrupted", "default_run_dir", "rounded_total", "train", "train_many"]
+__all__ = [
+    "TrainResult",
+    "TrainingInterrupted",
+    "configure_torch",
+    "default_run_dir",
+    "rounded_total",
+    "train",
+    "train_many",
+]

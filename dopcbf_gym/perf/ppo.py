@@ -65,10 +65,10 @@ def train_once(layer: str | None, rollouts: int, hp: dict[str, Any] | None = Non
     :func:`shipped_config`) behind ``layer`` (``None``: no filter): env steps/s and the share of the
     ``learn()`` wall time spent inside the env (+filter), as ``dopcbf train`` runs it (one torch thread,
     observations normalised). The env is stepped once before, so that a first-call cost is not counted."""
-    import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
 
+    from dopcbf_gym.agents.training import configure_torch
     from dopcbf_gym.vector import make_sb3_vecenv
 
     hp = dict(shipped_config() if hp is None else hp)
@@ -77,7 +77,7 @@ def train_once(layer: str | None, rollouts: int, hp: dict[str, Any] | None = Non
         hp.pop(key, None)
     policy = hp.pop("policy", "MlpPolicy")
     normalize, norm_kwargs = bool(hp.pop("normalize", False)), dict(hp.pop("normalize_kwargs", None) or {})
-    torch.set_num_threads(1)
+    configure_torch()
     vec = timed_vecenv(make_sb3_vecenv(n_envs, layer, 0))
     vec.reset()
     vec.step(np.stack([vec.action_space.sample() for _ in range(vec.num_envs)]))
@@ -134,10 +134,10 @@ def ppo_curves(
     out_dir: str, total_steps: int = 40_000, num_envs: int = 8, seed: int = 0, layer: str = "dopcbf"
 ) -> dict[str, Any]:
     """Train PPO on the scalar baseline and on the batched engine (same seeds); save CSV + PNG curves."""
-    import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
 
+    from dopcbf_gym.agents.training import configure_torch
     from dopcbf_gym.vector import make_sb3_vecenv
 
     class Curve(BaseCallback):
@@ -154,7 +154,7 @@ def ppo_curves(
         def _on_step(self) -> bool:
             return True
 
-    torch.set_num_threads(1)
+    configure_torch()
     makers = {  # closed form in both: the same solution as OSQP (tests), so only the engine differs
         "scalar": lambda: scalar_sb3_vecenv(num_envs, layer, seed),
         "batched": lambda: make_sb3_vecenv(num_envs, layer, seed),
