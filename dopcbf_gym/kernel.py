@@ -97,8 +97,8 @@ def buffers(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     )
 
 
-#: rows from which a step runs in parallel (2 cores, us a row-step: serial 0.76; parallel 0.90/0.66/0.37 at 32/64/256)
-PARALLEL_MIN_ROWS = 64
+#: rows from which a step runs in parallel (2 cores, us a row-step: serial 0.51; parallel 0.69/0.48/0.37 at 64/128/256)
+PARALLEL_MIN_ROWS = 128
 
 
 # --- one row ------------------------------------------------------------------------------------
