@@ -257,6 +257,38 @@ def test_same_step_mode_gives_the_final_observation_and_the_same_trajectory():
     assert set(fin) == set(info_s) - {"final_obs", "_final_obs", "final_info", "_final_info"}
 
 
+@pytest.mark.parametrize("filt", ["dopcbf", None])
+def test_lean_info_is_the_full_info_restricted_to_its_keys(filt):
+    """``info="lean"`` (what the SB3 adapter reads) has exactly its keys, with the full info's values, masks
+    and types, on every step: the reset, plain steps and the steps whose episodes end (``final_info``)."""
+    envs = {
+        mode: batched_vec(N, filt, "closed_form", 25, autoreset_mode="SameStep", info=mode) for mode in ("full", "lean")
+    }
+    top = ["cost", "h_true", "jerk", "collision"] + ([] if filt is None else ["safety_filter"])
+
+    def same(lean, full, keys):
+        assert sorted(lean) == sorted(keys + [f"_{k}" for k in keys if f"_{k}" in full])
+        for k in lean:
+            if k == "safety_filter":
+                same(lean[k], full[k], ["intervened"])
+            else:
+                assert type(lean[k]) is type(full[k]) and lean[k].dtype == full[k].dtype, k
+                np.testing.assert_array_equal(lean[k], full[k], err_msg=k)
+
+    out = {m: e.reset(seed=3) for m, e in envs.items()}
+    same(out["lean"][1], out["full"][1], top)
+    ended = 0
+    for a in actions(np.random.default_rng(1), N, 60):
+        out = {m: e.step(a) for m, e in envs.items()}
+        lean, full = out["lean"][4], out["full"][4]
+        same({k: v for k, v in lean.items() if "final" not in k}, {k: full[k] for k in full if k in lean}, top)
+        if "final_info" in full:
+            ended += 1
+            same(lean["final_info"], full["final_info"], top)
+            np.testing.assert_array_equal(lean["_final_info"], full["_final_info"])
+    assert ended >= 2  # episodes of 25 steps (and the collisions of the full-throttle bursts) ended
+
+
 def test_reset_mask_resets_only_the_masked_sub_envs():
     vec = GradedACCVectorEnv(3, layer="dopcbf", env_preset="paper")
     vec.reset(seed=0)

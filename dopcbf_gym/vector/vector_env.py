@@ -139,12 +139,14 @@ class GradedACCVectorEnv(RowsVectorEnv):
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self._pending: np.ndarray | None = None  # rows done in the last step, not reset yet
-        self._layout()
+        if self.info_mode == "full":
+            self._layout()
 
     def _layout(self) -> None:
         """What every info shares, built once: a maker of each entry from what a step reported, ``src =
-        (F, B, C, mask)`` (copies of the kernel's arrays and the ``_key`` mask), for :class:`LazyInfo`."""
-        n, lean, eng = self.num_envs, self.info_mode == "lean", self.engine
+        (F, B, C, mask)`` (copies of the kernel's arrays and the ``_key`` mask), for :class:`LazyInfo` (the full
+        info; the lean one is :meth:`_lean_info`)."""
+        n, eng = self.num_envs, self.engine
         flt = eng.filter
 
         def rows(idx: dict[str, int], part: int) -> dict[str, Any]:
@@ -153,15 +155,12 @@ class GradedACCVectorEnv(RowsVectorEnv):
         def masked(layout: dict[str, Any]) -> dict[str, Any]:
             return {**layout, **{f"_{k}": (lambda src: src[3]) for k in layout}}
 
-        top = rows(_LEAN_F if lean else _TOP_F, 0) | rows({"collision": K.COLLISION}, 1)
+        top = rows(_TOP_F, 0) | rows({"collision": K.COLLISION}, 1)
         terms = rows(_TERMS, 0)
-        if not lean:
-            top["d"] = lambda src: eng.plant.disturbance(src[0][K.THETA])
-            top["leader"] = lambda src: np.array([*eng.leader_kinds, ""], dtype=object)[src[2][K.LEADER]]
+        top["d"] = lambda src: eng.plant.disturbance(src[0][K.THETA])
+        top["leader"] = lambda src: np.array([*eng.leader_kinds, ""], dtype=object)[src[2][K.LEADER]]
         sf: dict[str, Any] = {}
-        if flt is not None and lean:
-            sf = rows({"intervened": K.INTERVENED}, 1)
-        elif flt is not None:
+        if flt is not None:
             const = {
                 "layer": _frozen(np.full(n, flt.layer, dtype=object)),
                 "certified": _frozen(np.full(n, flt.certified)),
@@ -183,8 +182,7 @@ class GradedACCVectorEnv(RowsVectorEnv):
             wrap = masked if with_masks else (lambda layout: layout)
             lay_terms, lay_sf = wrap(terms), wrap(sf)
             lay = dict(top)
-            if not lean:
-                lay["reward_terms"] = lambda src, lt=lay_terms: LazyInfo(lt, src)
+            lay["reward_terms"] = lambda src, lt=lay_terms: LazyInfo(lt, src)
             if flt is not None:
                 lay["safety_filter"] = lambda src, ls=lay_sf: LazyInfo(ls, src)
             self._layouts[with_masks] = wrap(lay)
@@ -271,7 +269,22 @@ class GradedACCVectorEnv(RowsVectorEnv):
         mask (``None``: no masks); also the copied float and flag arrays."""
         eng = self.engine
         F, B = eng.F.copy(), eng.B.copy()
+        if self.info_mode == "lean":
+            return self._lean_info(F, B, mask), F, B
         return LazyInfo(self._layouts[mask is not None], (F, B, eng.C.copy(), mask)), F, B
+
+    def _lean_info(self, F: np.ndarray, B: np.ndarray, mask: np.ndarray | None) -> dict[str, Any]:
+        """The lean info, a plain dict of views of the copies ``F``, ``B`` (a handful of keys: made at once, with
+        no lookups through a layout, for the SB3 adapter that reads every one of them each step)."""
+        info: dict[str, Any] = {k: F[i] for k, i in _LEAN_F.items()}
+        info["collision"] = B[K.COLLISION]
+        if self.layer is not None:
+            sf = info["safety_filter"] = {"intervened": B[K.INTERVENED]}
+            if mask is not None:
+                sf["_intervened"] = mask
+        if mask is not None:
+            info.update({f"_{k}": mask for k in list(info)})
+        return info
 
     def sub_env(self, i: int) -> GradedACCEnv:
         return self._envs[i]
