@@ -14,6 +14,7 @@ _RL_NAMES = (
     "make_env",
     "make_vec_env",
     "train",
+    "configure_torch",
     "evaluate",
     "load_policy",
     "heldout_roads",

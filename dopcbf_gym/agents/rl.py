@@ -70,6 +70,7 @@ from dopcbf_gym.agents.simple import RandomPolicy
 from dopcbf_gym.agents.training import (
     TrainingInterrupted,
     TrainResult,
+    configure_torch,
     default_run_dir,
     rounded_total,
     train,
@@ -104,6 +105,7 @@ __all__ = [
     "algo_class",
     "check_hyperparam_keys",
     "checkpoints",
+    "configure_torch",
     "copy_run_for_shipping",
     "default_hyperparams_path",
     "default_run_dir",
