@@ -63,7 +63,7 @@ def timed_vecenv(venv: Any) -> Any:
 def train_once(layer: str | None, rollouts: int, hp: dict[str, Any] | None = None) -> dict[str, float]:
     """PPO ``learn()`` for ``rollouts`` rollouts of the shipped configuration ``hp`` (default
     :func:`shipped_config`) behind ``layer`` (``None``: no filter): env steps/s and the share of the
-    ``learn()`` wall time spent inside the env (+filter), as ``dopcbf train`` runs it (one torch thread,
+    ``learn()`` wall time spent inside the env (+filter), as ``dopcbf train`` runs it (``configure_torch``,
     observations normalised). The env is stepped once before, so that a first-call cost is not counted."""
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize

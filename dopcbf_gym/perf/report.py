@@ -257,7 +257,7 @@ def _training_lines(ppo: dict[str, Any]) -> list[str]:
     c = ppo.get("config", {})
     note = (
         f"The shipped configuration (`dopcbf_gym/hyperparams/ppo.yml`): {c.get('n_envs')} envs, n_steps={c.get('n_steps')}, "
-        f"batch {c.get('batch_size')}, n_epochs={c.get('n_epochs')}, observations normalised, one torch thread; "
+        f"batch {c.get('batch_size')}, n_epochs={c.get('n_epochs')}, observations normalised, torch as configure_torch() sets it; "
         f"{c.get('total_steps')} env steps per run; share: time in the VecEnv's reset/step_async/step_wait over "
         "learn()'s wall time."
     )
