@@ -72,6 +72,19 @@ def test_trace_plan_interpolates_between_samples():
     assert math.isinf(plan.times[-1]) and plan.acc[-1] == 0.0
 
 
+def test_a_trace_plays_what_it_holds_now():
+    """A trace's table is made once and found again by its tuples' identity (a reset plays the same trace); a
+    list may change between plays: it is looked up by content, never served a stale table."""
+    time, speed = [0.0, 10.0, 20.0], [0.0, 10.0, 0.0]
+    assert trace_plan(time, speed, offset=5.0).acc[:2].tolist() == [1.0, -1.0]
+    speed[1] = 20.0
+    assert trace_plan(time, speed, offset=5.0).acc[:2].tolist() == [2.0, -2.0]
+    t, s = tuple(time), tuple(speed)
+    first, again = trace_plan(t, s, 5.0), trace_plan(t, s, 5.0)
+    assert first.acc.tolist() == again.acc.tolist() == trace_plan(list(t), list(s), 5.0).acc.tolist()
+    assert trace_plan((0.0, 10.0, 20.0), (0.0, 10.0, 0.0), 5.0).acc[:2].tolist() == [1.0, -1.0]  # equal, not same
+
+
 def test_random_trace_offset_is_seeded_and_leaves_room_for_the_episode():
     lc = LeaderConfig.hwfet(window_s=100.0)
     p1 = draw_plan(lc, np.random.default_rng(3))

@@ -194,7 +194,7 @@ def trace_plan(time: Sequence[float], speed: Sequence[float], offset: float) -> 
     schedule at every sample time (up to the control period's rounding of switch times).
     After the last sample the leader holds its speed.
     """
-    t, s, slopes = _trace_table(tuple(time), tuple(speed))
+    t, s, slopes = _trace_table(time, speed)
     k = int(np.searchsorted(t, offset, side="right") - 1)
     k = min(max(k, 0), len(t) - 2)
     speed0 = float(np.interp(offset, t, s))
@@ -207,9 +207,27 @@ def trace_plan(time: Sequence[float], speed: Sequence[float], offset: float) -> 
     return LeaderPlan("trace", speed0, times, acc, 0.0, math.inf)
 
 
+#: the tables of the traces played last, by the identity of their (immutable) tuples: ``id pair -> (time, speed,
+#: table)``, the tuples kept so that their ids are not reused (hashing a trace's 766-sample tuples cost 17 us a reset)
+_TABLES: dict[tuple[int, int], tuple[Any, Any, tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}
+
+
+def _trace_table(time: Sequence[float], speed: Sequence[float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A trace's samples as arrays and its slopes [m/s^2] (read-only; made once per trace: a reset plays it again)."""
+    key = (id(time), id(speed))
+    hit = _TABLES.get(key)
+    if hit is not None and hit[0] is time and hit[1] is speed:
+        return hit[2]
+    table = _trace_table_of(tuple(time), tuple(speed))
+    if type(time) is tuple and type(speed) is tuple:  # (a list could change after this: looked up by content)
+        if len(_TABLES) >= 32:
+            _TABLES.clear()
+        _TABLES[key] = (time, speed, table)
+    return table
+
+
 @lru_cache(maxsize=32)
-def _trace_table(time: tuple[float, ...], speed: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A trace's samples as arrays and its slopes [m/s^2] (made once per trace: a reset plays it again)."""
+def _trace_table_of(time: tuple[float, ...], speed: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     t = np.array(time, dtype=float)
     s = np.array(speed, dtype=float)
     out = t, s, np.diff(s) / np.diff(t)
