@@ -15,6 +15,7 @@ import importlib
 import importlib.util
 import sys
 import threading
+import weakref
 from pathlib import Path
 from types import ModuleType
 
@@ -30,6 +31,9 @@ SHIPPED = {
 
 _lock = threading.Lock()
 _loaded: dict[tuple[type[DisturbedSystem], str], ModuleType] = {}
+#: each class's digest, made once (reading and hashing the sources was 5.8 of a Filter's 6.1 ms): the sources a
+#: loaded class was made from do not change under it (an edited declaration, run again, is a new class)
+_digests: weakref.WeakKeyDictionary[type[DisturbedSystem], str] = weakref.WeakKeyDictionary()
 
 
 def _key(cls: type[DisturbedSystem]) -> str:
@@ -45,7 +49,9 @@ def generated_dir() -> Path:
 
 def load(cls: type[DisturbedSystem]) -> ModuleType:
     """The generated module of the declared system ``cls`` (shipped, cached, or generated now)."""
-    digest = source_digest(cls)
+    digest = _digests.get(cls)
+    if digest is None:
+        digest = _digests[cls] = source_digest(cls)
     with _lock:
         hit = _loaded.get((cls, digest))
         if hit is not None:
