@@ -228,6 +228,7 @@ def _trace_table(time: Sequence[float], speed: Sequence[float]) -> tuple[np.ndar
 
 @lru_cache(maxsize=32)
 def _trace_table_of(time: tuple[float, ...], speed: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_trace_table` by content (lists, and equal traces of configs made apart)."""
     t = np.array(time, dtype=float)
     s = np.array(speed, dtype=float)
     out = t, s, np.diff(s) / np.diff(t)

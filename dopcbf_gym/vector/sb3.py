@@ -73,7 +73,7 @@ class SB3VecEnv(VecEnv):
         self._ep_ret += reward
         self._ep_len += 1
         sf = info.get("safety_filter")
-        cost, collision, jerk = info["cost"].tolist(), info["collision"].tolist(), info["jerk"].tolist()
+        cost, collision, jerk = (info[k].tolist() for k in _STEP_KEYS)
         infos: list[dict[str, Any]]  # dict displays: some 3x faster than building them from the keys
         if sf is None:
             infos = [{"cost": c, "collision": b, "jerk": j} for c, b, j in zip(cost, collision, jerk, strict=False)]
