@@ -297,6 +297,18 @@ def test_reset_mask_resets_only_the_masked_sub_envs():
     before = vec.engine.D.copy()
     obs, info = vec.reset(options={"reset_mask": np.array([False, True, False])})
     assert info["_t"].tolist() == [False, True, False]
+
+    def masks(d, at=""):  # every `_key` mask, nested ones too, by its path
+        for k, v in d.items():
+            if isinstance(v, dict):
+                yield from masks(v, f"{at}{k}.")
+            elif k.startswith("_"):
+                yield f"{at}{k}", v
+
+    found = dict(masks(info))
+    assert {"_t", "_safety_filter", "safety_filter._intervened", "reward_terms._jerk"} <= set(found)
+    assert all(m.tolist() == [False, True, False] for m in found.values()), found
+    assert {k.removeprefix("_") for k in info if k.startswith("_")} == {k for k in info if not k.startswith("_")}
     assert vec.engine.D[1] == 70.0 and vec.engine.t[1] == 0.0
     np.testing.assert_array_equal(vec.engine.D[[0, 2]], before[[0, 2]])
     assert vec.engine.d_hat[1] == 0.0

@@ -233,7 +233,11 @@ class RowsVectorEnv(VectorEnv):
             index = np.flatnonzero(mask)
         self._restart(index, [seeds[i] for i in index], options or None)
         self._started = True
-        return self._observation(), with_mask(self._info(None, index), self._all if mask is None else mask)
+        return self._observation(), self._reset_info(index, self._all if mask is None else mask)
+
+    def _reset_info(self, index: np.ndarray, mask: np.ndarray) -> dict[str, Any]:
+        """The info of a reset of the rows ``index``, with ``mask`` as every ``_key`` mask."""
+        return with_mask(self._info(None, index), mask)
 
     def _restart(self, index: np.ndarray, seeds: list[int | None], options: dict[str, Any] | None) -> None:
         self._reset_rows(index, seeds, options)

@@ -259,10 +259,10 @@ class GradedACCVectorEnv(RowsVectorEnv):
         return eng.OB.copy(), F[K.REWARD], B[K.TERMINATED], B[K.TRUNCATED], info
 
     # --- info ----------------------------------------------------------------------------
-    def _info(self, res: Any, reset_rows: np.ndarray | None) -> dict:
-        """The info of a reset (masks added by the base): the reset rows' entries are their reset values."""
-        info = self._full_info(None)[0]
-        return info
+    def _reset_info(self, index: np.ndarray, mask: np.ndarray) -> dict[str, Any]:
+        """The info of a reset, as a step's (made when read, the masks in its layout): the reset rows' entries are
+        their reset values, the others' their last step's."""
+        return self._full_info(mask)[0]
 
     def _full_info(self, mask: np.ndarray | None) -> tuple[dict[str, Any], np.ndarray, np.ndarray]:
         """The info of the kernel's last report (a copy; a :class:`LazyInfo`), with ``mask`` as every ``_key``
