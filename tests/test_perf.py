@@ -205,6 +205,31 @@ def test_compile_then_cached_load_share_one_fresh_cache_dir(tmp_path, monkeypatc
     assert 0.2 <= out["compile_s"]["median"] <= out["first_s"]["median"]  # and timed on its own
 
 
+def test_a_kernel_that_names_its_parts_is_timed_part_by_part(tmp_path, monkeypatch):
+    log = tmp_path / "log.txt"
+    _fake_kernel(
+        tmp_path,
+        monkeypatch,
+        f"""
+        import time
+        WARMUP_PARTS = ("b", "a")
+        def warmup(parts=WARMUP_PARTS):
+            with open({str(log)!r}, "a") as fh:
+                fh.write(" ".join(parts) + "\\n")
+            time.sleep(sum({{"a": 0.05, "b": 0.25}}[p] for p in parts))
+        """,
+    )
+    out = compile_time.bench_compile(1, "fake_kernel", first_steps=False)
+    assert log.read_text().split() == ["b", "a", "b", "a"]  # one call a part, in order, compiling then loading
+    for key, total in (("compile_parts_s", "compile_s"), ("load_parts_s", "load_s")):
+        parts = {p: x["median"] for p, x in out[key].items()}
+        assert list(parts) == ["b", "a"] and 0.25 <= parts["b"] < 0.25 + 0.15 and 0.05 <= parts["a"] < 0.05 + 0.15
+        assert sum(parts.values()) <= out[total]["median"] < sum(parts.values()) + 0.1
+    table = format_table({"compile": out})
+    rows = [line for line in table.splitlines() if "of it `warmup((" in line]
+    assert len(rows) == 4 and "('b',)" in rows[0] and "('a',)" in rows[1]
+
+
 def test_a_failing_kernel_is_reported_not_raised(tmp_path, monkeypatch):
     _fake_kernel(tmp_path, monkeypatch, "def warmup():\n    raise RuntimeError('no compiler')\n")
     out = compile_time.bench_compile(1, "fake_kernel", first_steps=False)

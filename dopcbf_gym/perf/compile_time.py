@@ -30,14 +30,23 @@ FIRST_STEPS = {
 
 def _kernel_times(cache_dir: str, module: str) -> dict[str, Any]:
     """The kernel's first import + ``warmup()`` in the empty ``cache_dir`` (compiles), then the
-    same again (loads the cache) [s]; or ``{"status": why not}``."""
+    same again (loads the cache) [s], each part of ``warmup()`` apart where the module names them
+    (``WARMUP_PARTS``); or ``{"status": why not}``."""
     try:
         first = T.child_times(module, "warmup", cache_dir)
         if first is None:
             return {"status": NO_KERNEL}
         cached = T.child_times(module, "warmup", cache_dir)
         assert cached is not None
-        return {"first_s": first[0], "cached_s": cached[0], "compile_s": first[1], "load_s": cached[1]}
+        out: dict[str, Any] = {
+            "first_s": first.seconds,
+            "cached_s": cached.seconds,
+            "compile_s": first.call_seconds,
+            "load_s": cached.call_seconds,
+        }
+        if first.parts:
+            out["compile_parts_s"], out["load_parts_s"] = first.parts, cached.parts
+        return out
     except (RuntimeError, subprocess.TimeoutExpired) as exc:
         return {"status": f"failed: {exc}"}
 
@@ -73,6 +82,9 @@ def bench_compile(repeats: int, module: str = KERNEL_MODULE, first_steps: bool =
     if bad := next((r["status"] for r in rows if "status" in r), None):
         return {**out, "status": bad}
     out.update({k: T.summary([r[k] for r in rows]) for k in ("first_s", "cached_s", "compile_s", "load_s")})
+    for key in ("compile_parts_s", "load_parts_s"):  # each part of warmup(), in order (diagnostics)
+        if all(key in r for r in rows):
+            out[key] = {part: T.summary([r[key][part] for r in rows]) for part in rows[0][key]}
     return {**out, "status": "measured"}
 
 

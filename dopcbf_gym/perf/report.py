@@ -276,7 +276,11 @@ def _compile_lines(c: dict[str, Any]) -> list[str]:
         "load_s": "of which `warmup()`, same cache: loading every kernel [s]",
         "import_s": "`import dopcbf_gym` [s]",
     }
-    rows = [(label, _fmt(c[k], digits=3) if k in c else status) for k, label in labels.items()]
+    rows: list[tuple[str, str]] = []
+    for key, label in labels.items():
+        rows.append((label, _fmt(c[key], digits=3) if key in c else status))
+        parts = c.get(key.replace("_s", "_parts_s"), {}) if key in ("compile_s", "load_s") else {}
+        rows += [(f"    of it `warmup(({p!r},))` [s]", _fmt(x, digits=3)) for p, x in parts.items()]  # in order
     head = "### Compile and import time (fresh interpreter per figure, timed from inside it)"
     return [head, "", *_md_table([("figure", "median [min, max]"), *rows]), ""]
 

@@ -9,7 +9,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 #: the reference every ratio is taken to (a Gymnasium classic-control env, through ``gym.make``)
 REFERENCE_ENV = "CartPole-v1"
@@ -62,8 +62,9 @@ def load_avg() -> list[float] | None:
 
 
 # --- a fresh interpreter -------------------------------------------------------------------------
-#: run in a fresh interpreter: times ``import <module>`` (+ ``<module>.<call>()``) from inside; or, with a
-#: module of "-", runs the setup code, then times the timed code. A module counts as absent unless it is a
+#: run in a fresh interpreter: times ``import <module>`` (+ ``<module>.<call>()``) from inside, the call part
+#: by part if the module names its parts (``WARMUP_PARTS`` for ``warmup``: ``warmup((part,))`` each); or, with
+#: a module of "-", runs the setup code, then times the timed code. A module counts as absent unless it is a
 #: file of its own package's directory: setuptools' editable finder would otherwise find a submodule missing
 #: here in the installed checkout (a git worktree would time another tree's kernel). The check imports nothing.
 _CHILD = """
@@ -97,11 +98,29 @@ if not located(name):
 t0 = time.perf_counter()
 mod = importlib.import_module(name)
 t1 = time.perf_counter()
+parts = {}
 if call:
-    getattr(mod, call)()
+    fn = getattr(mod, call)
+    names = getattr(mod, call.upper() + "_PARTS", None)
+    if names:  # one call a part, in order, each timed (the same work as one call of every part)
+        for part in names:
+            tp = time.perf_counter()
+            fn((part,))
+            parts[part] = time.perf_counter() - tp
+    else:
+        fn()
 t2 = time.perf_counter()
-print(json.dumps({"absent": False, "seconds": t2 - t0, "call_seconds": t2 - t1}))
+print(json.dumps({"absent": False, "seconds": t2 - t0, "call_seconds": t2 - t1, "parts": parts}))
 """
+
+
+class ChildTimes(NamedTuple):
+    """What a timing child measured [s]: ``import module`` + the call, the call alone, and the call's parts
+    (``{part: s}``, in order; empty unless the module names them as ``<CALL>_PARTS``)."""
+
+    seconds: float
+    call_seconds: float
+    parts: dict[str, float]
 
 
 def child_env(cache_dir: str) -> dict[str, str]:
@@ -114,10 +133,10 @@ def child_env(cache_dir: str) -> dict[str, str]:
     return dict(env, PYTHONPATH=path, DOPCBF_CACHE_DIR=cache_dir, NUMBA_CACHE_DIR=cache_dir)
 
 
-def child_times(module: str, call: str, cache_dir: str, timeout: float = 600.0) -> tuple[float, float] | None:
+def child_times(module: str, call: str, cache_dir: str, timeout: float = 600.0) -> ChildTimes | None:
     """Seconds a fresh interpreter spends in ``import module`` (then ``module.call()`` if ``call``), measured
-    inside the child (no interpreter start-up), and of it the seconds in ``module.call()`` alone; ``None`` if
-    ``module`` does not exist."""
+    inside the child (no interpreter start-up), of it the seconds in ``module.call()`` alone, and in each of
+    its parts (:class:`ChildTimes`); ``None`` if ``module`` does not exist."""
     proc = subprocess.run(
         [sys.executable, "-c", _CHILD, module, call],
         env=child_env(cache_dir),
@@ -129,7 +148,10 @@ def child_times(module: str, call: str, cache_dir: str, timeout: float = 600.0) 
         tail = (proc.stderr.strip().splitlines() or ["(no output)"])[-1]
         raise RuntimeError(f"timing {module}.{call or '<import>'} failed: {tail}")
     out = json.loads(proc.stdout.strip().splitlines()[-1])
-    return None if out["absent"] else (float(out["seconds"]), float(out["call_seconds"]))
+    if out["absent"]:
+        return None
+    parts = {str(k): float(v) for k, v in out.get("parts", {}).items()}
+    return ChildTimes(float(out["seconds"]), float(out["call_seconds"]), parts)
 
 
 def child_seconds(module: str, call: str, cache_dir: str, timeout: float = 600.0) -> float | None:
@@ -147,6 +169,7 @@ def child_code_seconds(setup: str, timed: str, cache_dir: str, timeout: float = 
 
 __all__ = [
     "REFERENCE_ENV",
+    "ChildTimes",
     "child_code_seconds",
     "child_env",
     "child_seconds",
